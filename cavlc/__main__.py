@@ -1,0 +1,5 @@
+"""``python -m cavlc`` runs the command line."""
+
+from cavlc.cli import main
+
+main()

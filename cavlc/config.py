@@ -1,0 +1,293 @@
+"""Scenario configuration: a tree of frozen, typed dataclasses in SI units.
+
+This module is pure: it knows nothing of YAML, JSON Schema or files. The
+loader (:mod:`cavlc.scenario`) builds these objects from a validated YAML
+document; everything downstream (planner, MPC, closed loop, experiments)
+reads only these objects.
+
+Naming convention, relied on by the loader and the dumper: a physical field
+ends with its SI unit, and its YAML key is the field name without that
+suffix unless the field's metadata gives ``key``:
+
+=========  ============  ======================
+suffix     quantity      unit
+=========  ============  ======================
+``_m``     length        metre
+``_s``     duration      second
+``_mps``   speed         metre per second
+``_mps2``  acceleration  metre per second squared
+=========  ============  ======================
+
+Defaults are the paper's values (Du et al., TRB 2021, section IV) where the
+paper gives one; the others are documented in ``docs/model.md`` and marked
+"not in the paper" below.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+#: CHDV roles on a target lane, ordered from rear to front along the lane
+#: (``FHDV2 < FHDV1 < gap for the TCAV < PHDV1 < PHDV2``).
+ROLES: tuple[str, ...] = ("FHDV2", "FHDV1", "PHDV1", "PHDV2")
+Role = Literal["FHDV2", "FHDV1", "PHDV1", "PHDV2"]
+
+#: Names of the two cooperation profiles every scenario has.
+BUILTIN_PROFILES: tuple[str, ...] = ("active", "inactive")
+
+#: Outcomes a sweep can report (see ``docs/scenarios.md``).
+OUTCOMES: tuple[str, ...] = (
+    "feasible_first_try",
+    "feasible_within_wait",
+    "completed",
+    "failed",
+    "waiting_time",
+    "lane_change_duration",
+    "total_time",
+    "min_center_distance",
+    "max_abs_jerk",
+    "solver_failures",
+)
+
+
+def _key(name: str) -> dict[str, str]:
+    """Field metadata naming the YAML key when it is not the field name less its unit."""
+    return {"key": name}
+
+
+@dataclass(frozen=True)
+class Road:
+    """A straight multi-lane road; lane 0 is the TCAV's starting lane."""
+
+    lanes: int = 3
+    lane_width_m: float = 3.7  # l_w [m]
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Discretisation and horizons.
+
+    ``step_s`` is the paper's tau; ``prediction_horizon`` is Np and
+    ``control_horizon`` is Nc (paper: Np = Nc + 1, the last input held).
+    """
+
+    step_s: float = 0.2  # tau [s]
+    prediction_horizon: int = 5  # Np [steps]
+    control_horizon: int = 4  # Nc [steps]
+    max_wait_s: float = 2.0  # waiting limit per lane change [s]
+    max_time_s: float = 30.0  # simulated time limit for the whole sequence [s]; not in the paper
+
+
+@dataclass(frozen=True)
+class VehicleGeometry:
+    """Geometry shared by every vehicle."""
+
+    length_m: float = 4.0  # l_v [m]
+    width_m: float = 1.8  # [m]; not in the paper
+    buffer_radius_m: float = 3.0  # l_r, R [m]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Input limits (eqs. 11, 17), the TCAV's longitudinal cap and the rollover bound."""
+
+    d_max_mps2: float = -5.08  # d_max, maximum deceleration (negative) [m/s^2]
+    a_max_mps2: float = 5.08  # a_max [m/s^2]
+    a_max_lane_change_mps2: float = 3.024  # a_max^L, TCAV cap during a lane change [m/s^2]
+    a_lat_max_mps2: float = 6.958  # a_s^r, lateral acceleration bound (eq. 2) [m/s^2]
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Hard longitudinal gaps, centre to centre."""
+
+    l1_m: float = 5.0  # TCAV <-> near CHDV [m]
+    l2_m: float = 10.0  # near CHDV <-> far CHDV [m]
+
+
+@dataclass(frozen=True)
+class Weights:
+    """MPC weights of J1 (eq. 9) and J2 (eq. 15)."""
+
+    q_tracking: float = field(default=10.0, metadata=_key("Q"))  # Q
+    r_input: float = field(default=10.0, metadata=_key("R"))  # R
+    p_slack: float = field(default=15.0, metadata=_key("P"))  # P, default slack weight
+    jerk: float = 1.0  # weight of u' C u (eq. 12-1); not in the paper
+
+
+@dataclass(frozen=True)
+class CooperationProfile:
+    """What a CHDV's cooperation level changes in its MPC.
+
+    ``velocity``: ``"hard"`` keeps the velocity constraints (13-1..14-2)
+    strict at every step; ``"soft"`` relaxes them with a slack delta >= 0
+    over steps 1..Nc (weighted by ``slack_weight``) and keeps them hard at Np.
+    ``d_max_mps2``/``a_max_mps2`` narrow the input range of eq. 11/17.
+    """
+
+    name: str
+    velocity: Literal["hard", "soft"] = "hard"
+    d_max_mps2: float = -5.08  # [m/s^2]
+    a_max_mps2: float = 5.08  # [m/s^2]
+    slack_weight: float = 15.0  # P for this profile
+
+
+def builtin_profiles() -> tuple[CooperationProfile, ...]:
+    """The ``active`` and ``inactive`` profiles a scenario starts from.
+
+    The inactive input range is not given in the paper: it is a free
+    parameter to calibrate (``docs/model.md``); the default here is half the
+    full range.
+    """
+    return (
+        CooperationProfile(name="active", velocity="hard"),
+        CooperationProfile(name="inactive", velocity="soft", d_max_mps2=-2.54, a_max_mps2=2.54),
+    )
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """The QP backend (a qpsolvers name) and its options, checked against a closed list."""
+
+    backend: str = "piqp"
+    options: tuple[tuple[str, float | int | bool], ...] = ()  # sorted (name, value) pairs
+
+    def options_dict(self) -> dict[str, float | int | bool]:
+        return dict(self.options)
+
+
+@dataclass(frozen=True)
+class Controller:
+    """Choices the paper leaves open in the closed loop (see ``docs/model.md``).
+
+    ``tcav_accel_mps2``: the TCAV's longitudinal acceleration during a lane
+    change; eq. 3 asks for more than ``a_max^L`` in practice, so the paper's
+    reading is ``min(a, a_max^L) = a_max^L`` (the default, ``None``).
+    """
+
+    tcav_accel_mps2: float | None = None  # [m/s^2]; None: the paper's min(a, a_max^L)
+    abort_on_infeasible: bool = True  # abort back to the lane centre when no safe fallback exists
+
+
+@dataclass(frozen=True)
+class Headway:
+    """Initial bumper-to-bumper spacing from the follower's initial speed (assumption 1).
+
+    ``time_gap``: gap = standstill + time_gap * v; ``constant``: gap = standstill.
+    """
+
+    policy: Literal["time_gap", "constant"] = "time_gap"
+    time_gap_s: float = 1.0  # [s]; not in the paper, to calibrate
+    standstill_m: float = 3.0  # [m]; not in the paper
+
+
+@dataclass(frozen=True)
+class Traffic:
+    """Generation of initial states: speeds ~ N(mean, std) (assumption 5)."""
+
+    speed_mean_mps: float = 29.0576  # 65 mph [m/s]
+    speed_std_mps: float = 1.34112  # 3 mph [m/s]
+    headway: Headway = field(default_factory=Headway)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class CavStart:
+    """The TCAV's initial state. ``speed_mps=None`` draws it like the traffic."""
+
+    id: str = "TCAV"
+    lane: int = 0
+    speed_mps: float | None = None  # [m/s]
+    offset_m: float = 0.0  # position relative to the gap's centre, + ahead [m]
+
+
+@dataclass(frozen=True)
+class Chdv:
+    """One CHDV of a lane change. Explicit ``position_m`` is relative to the
+    TCAV when that lane change begins (+ ahead); ``None`` means generated."""
+
+    role: Role
+    id: str
+    cooperation: str = "inactive"  # name of a CooperationProfile
+    position_m: float | None = None  # [m]
+    speed_mps: float | None = None  # [m/s]
+
+
+@dataclass(frozen=True)
+class LaneChange:
+    """One lane change of the sequence, with its four target-lane CHDVs in
+    ROLES order (rear to front)."""
+
+    target_lane: int
+    chdvs: tuple[Chdv, ...]
+
+    def chdv(self, role: str) -> Chdv:
+        for c in self.chdvs:
+            if c.role == role:
+                return c
+        raise KeyError(role)
+
+
+@dataclass(frozen=True)
+class SweepAxis:
+    """A grid axis over a numeric scenario field, values in SI units.
+
+    ``field`` is the YAML path, for example ``traffic.speed_mean``.
+    """
+
+    field: str
+    values: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Override:
+    """Set the field(s) at ``path`` to ``value`` (SI). ``*`` in the path
+    matches every list item or mapping key at that level."""
+
+    path: str
+    value: float | int | str | bool
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    overrides: tuple[Override, ...] = field(default=(), metadata=_key("set"))
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A Monte Carlo sweep over the scenario it belongs to (the base)."""
+
+    samples: int = 30  # per (cell, variant)
+    seed: int = 0
+    axes: tuple[SweepAxis, ...] = field(default=(), metadata=_key("grid"))
+    variants: tuple[Variant, ...] = (Variant(name="base"),)
+    report: tuple[str, ...] = OUTCOMES
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario, as loaded, in SI units."""
+
+    name: str
+    lane_changes: tuple[LaneChange, ...]
+    description: str = ""
+    road: Road = field(default_factory=Road)
+    timing: Timing = field(default_factory=Timing)
+    vehicle: VehicleGeometry = field(default_factory=VehicleGeometry)
+    limits: Limits = field(default_factory=Limits)
+    safety: Safety = field(default_factory=Safety)
+    weights: Weights = field(default_factory=Weights)
+    cooperation: tuple[CooperationProfile, ...] = field(default_factory=builtin_profiles)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    controller: Controller = field(default_factory=Controller)
+    traffic: Traffic = field(default_factory=Traffic)
+    cav: CavStart = field(default_factory=CavStart)
+    sweep: Sweep | None = None
+
+    def profile(self, name: str) -> CooperationProfile:
+        for p in self.cooperation:
+            if p.name == name:
+                return p
+        raise KeyError(name)

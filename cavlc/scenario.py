@@ -1,0 +1,762 @@
+"""Loading scenario files: YAML -> schema -> frozen dataclasses -> semantic checks.
+
+:func:`load_scenario` is the one way in. It reports every problem of a file
+at once, as a :class:`~cavlc.errors.ScenarioError` whose diagnostics point at
+``file:line:column``; nothing downstream reads YAML or dicts.
+:func:`to_document` is the inverse (SI numbers), so that ``load, dump, load``
+gives the same dataclasses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+from cavlc import config
+from cavlc.errors import Diagnostic, ScenarioError
+from cavlc.fields import FieldPathError, field_info, hints, public_fields, set_path, strip_optional
+from cavlc.schema import did_you_mean, schema_diagnostics
+from cavlc.units import UnitError, describe, kind_of_field, to_si, type_name
+from cavlc.yamlsource import Path_, Source, display_path, read_source
+
+
+def load_scenario(path: str | Path) -> config.Scenario:
+    """Load and check a scenario (or sweep) file; raises :class:`ScenarioError`."""
+    return load_source(read_source(path))
+
+
+def load_source(source: Source, *, use_schema: bool = True) -> config.Scenario:
+    """Build the scenario of a parsed file. ``use_schema=False`` skips the
+    JSON Schema stage (tests use it to check that schema and loader agree)."""
+    if use_schema:
+        errors = schema_diagnostics(source)
+        if errors:
+            raise ScenarioError(errors + _further_problems(source, errors))
+    builder = _Converter(source)
+    scenario = builder.scenario()
+    if builder.errors:
+        raise ScenarioError(sorted(builder.errors, key=lambda d: (d.line, d.column)))
+    assert scenario is not None
+    problems = check_semantics(scenario, source)
+    if problems:
+        raise ScenarioError(sorted(problems, key=lambda d: (d.line, d.column)))
+    return scenario
+
+
+def _further_problems(source: Source, reported: list[Diagnostic]) -> list[Diagnostic]:
+    """Semantic problems elsewhere in a file that has schema errors.
+
+    The fields the schema rejected are dropped (so that they take their
+    defaults) and the rest is converted and checked; problems at or under an
+    already reported field are not repeated.
+    """
+    import copy
+
+    data = copy.deepcopy(source.data)
+    bad_paths = {d.path for d in reported}
+    for path in sorted(_paths_of(source, bad_paths), key=len, reverse=True):
+        _drop(data, path)
+    pruned = Source(file=source.file, data=data, text=source.text, marks=source.marks, key_marks=source.key_marks)
+    try:
+        load_source(pruned, use_schema=False)
+    except ScenarioError as exc:
+        return [
+            d
+            for d in exc.diagnostics
+            if not any(d.path == p or d.path.startswith(p + ".") or d.path.startswith(p + "[") for p in bad_paths if p)
+        ]
+    return []
+
+
+def _paths_of(source: Source, shown: set[str]) -> list[Path_]:
+    return [p for p in (*source.marks, *source.key_marks) if display_path(p) in shown and p]
+
+
+def _drop(data: Any, path: Path_) -> None:
+    node = data
+    for part in path[:-1]:
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            return
+    if isinstance(node, dict):
+        node.pop(path[-1], None)
+    elif isinstance(node, list) and isinstance(path[-1], int) and path[-1] < len(node):
+        node[path[-1]] = {}
+
+
+# --------------------------------------------------------------------------- conversion
+
+
+class _InvalidError(Exception):
+    """Raised inside the converter once a diagnostic has been recorded."""
+
+
+class _Converter:
+    """Plain data -> dataclasses, by the field types and unit suffixes of :mod:`cavlc.config`.
+
+    Independent of the JSON Schema: it checks types, units, keys and enums
+    itself, so that tests can hold the two against each other.
+    """
+
+    def __init__(self, source: Source) -> None:
+        self.source = source
+        self.errors: list[Diagnostic] = []
+
+    def fail(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> _InvalidError:
+        self.errors.append(self.source.diagnostic(path, expected, found, key=key, hint=hint))
+        return _InvalidError()
+
+    def scenario(self) -> config.Scenario | None:
+        data = dict(self.source.data)
+        special = {
+            "name": self._name,
+            "cooperation": self._cooperation,
+            "lane_changes": self._lane_changes,
+            "sweep": self._sweep,
+            "solver": self._solver,
+        }
+        try:
+            scenario: config.Scenario = self.build(config.Scenario, data, (), special)
+            return scenario
+        except _InvalidError:
+            return None
+
+    def build(
+        self,
+        cls: Any,
+        raw: Any,
+        path: Path_,
+        special: dict[str, Any] | None = None,
+        given: dict[str, Any] | None = None,
+    ) -> Any:
+        """One dataclass from a mapping; ``special`` converters by YAML key,
+        ``given`` values for fields the YAML does not hold."""
+        if not isinstance(raw, dict):
+            raise self.fail(path, "a mapping", type_name(raw))
+        special = special or {}
+        fields_ = public_fields(cls)
+        kwargs: dict[str, Any] = dict(given or {})
+        broken = False
+        for key in raw:
+            if key not in fields_:
+                self.fail(
+                    (*path, key),
+                    "one of the keys " + ", ".join(fields_),
+                    f"the unknown key {key!r}",
+                    key=True,
+                    hint=did_you_mean(key, tuple(fields_)),
+                )
+                broken = True
+        for key, f in fields_.items():
+            try:
+                if key in special:
+                    kwargs[f.name] = special[key](raw.get(key), (*path, key))
+                elif key in raw:
+                    kwargs[f.name] = self.value(hints(cls)[f.name], raw[key], (*path, key), f.name)
+                elif (
+                    f.name not in kwargs
+                    and f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING
+                ):
+                    raise self.fail(path, f"the key {key!r}", "a mapping without it")
+            except _InvalidError:
+                broken = True
+        if broken:
+            raise _InvalidError()
+        return cls(**kwargs)
+
+    def value(self, tp: Any, raw: Any, path: Path_, name: str) -> Any:
+        tp, optional = strip_optional(tp)
+        if raw is None:
+            if optional:
+                return None
+            raise self.fail(path, _phrase(tp, name), "null")
+        if dataclasses.is_dataclass(tp):
+            return self.build(tp, raw, path)
+        if get_origin(tp) is Literal:
+            choices = [str(a) for a in get_args(tp)]
+            if raw not in choices:
+                hint = did_you_mean(raw, choices) if isinstance(raw, str) else ""
+                raise self.fail(path, "one of " + ", ".join(map(repr, choices)), _show(raw), hint=hint)
+            return raw
+        if tp is float:
+            kind = kind_of_field(name)
+            if kind is not None:
+                try:
+                    return to_si(kind, raw)
+                except UnitError as exc:
+                    raise self.fail(path, exc.expected, exc.found) from None
+            if isinstance(raw, bool) or not isinstance(raw, int | float):
+                raise self.fail(path, "a number", _show(raw))
+            return float(raw)
+        if tp is int:
+            if isinstance(raw, bool) or not isinstance(raw, int):
+                raise self.fail(path, "an integer", _show(raw))
+            return raw
+        if tp is bool:
+            if not isinstance(raw, bool):
+                raise self.fail(path, "true or false", _show(raw))
+            return raw
+        if tp is str:
+            if not isinstance(raw, str):
+                raise self.fail(path, "a string", _show(raw))
+            return raw
+        raise TypeError(f"no converter for {tp!r} at {display_path(path)}")  # a bug, not a user error
+
+    # -- the fields whose YAML shape differs from the dataclass ------------------
+
+    def _name(self, raw: Any, path: Path_) -> str:
+        if raw is None:
+            return Path(self.source.file).stem if self.source.file else "scenario"
+        if not isinstance(raw, str):
+            raise self.fail(path, "a string", _show(raw))
+        return raw
+
+    def _solver(self, raw: Any, path: Path_) -> config.SolverConfig:
+        if raw is None:
+            return config.SolverConfig()
+        if not isinstance(raw, dict):
+            raise self.fail(path, "a mapping with backend and options", type_name(raw))
+        options_by_backend = solver_options()
+        broken = False
+        for key in raw:
+            if key not in ("backend", "options"):
+                self.fail(
+                    (*path, key),
+                    "one of the keys backend, options",
+                    f"the unknown key {key!r}",
+                    key=True,
+                    hint=did_you_mean(key, ("backend", "options")),
+                )
+                broken = True
+        backend = raw.get("backend", config.SolverConfig.backend)
+        if backend not in options_by_backend:
+            hint = did_you_mean(backend, tuple(options_by_backend)) if isinstance(backend, str) else ""
+            raise self.fail(
+                (*path, "backend"), "one of " + ", ".join(map(repr, options_by_backend)), _show(backend), hint=hint
+            )
+        options = raw.get("options") or {}
+        if not isinstance(options, dict):
+            raise self.fail((*path, "options"), "a mapping of option -> value", type_name(options))
+        allowed = options_by_backend[backend]
+        pairs = []
+        for name, value in options.items():
+            p = (*path, "options", name)
+            if name not in allowed:
+                known = ", ".join(allowed) if allowed else "none"
+                self.fail(
+                    p,
+                    f"an option of {backend} (known: {known})",
+                    f"{name!r}",
+                    key=True,
+                    hint=did_you_mean(name, tuple(allowed)),
+                )
+                broken = True
+                continue
+            want = allowed[name]
+            ok = {
+                "boolean": isinstance(value, bool),
+                "integer": isinstance(value, int) and not isinstance(value, bool),
+                "number": isinstance(value, int | float) and not isinstance(value, bool),
+            }[want]
+            if ok and want in ("number", "integer") and value < 0:
+                ok = False
+            if ok and want == "number" and ("eps" in name or "tol" in name) and value <= 0:
+                ok = False
+            if not ok:
+                phrase = {"boolean": "true or false", "integer": "an integer >= 0", "number": "a number >= 0"}[want]
+                if want == "number" and ("eps" in name or "tol" in name):
+                    phrase = "a number > 0"
+                self.fail(p, phrase, _show(value))
+                broken = True
+                continue
+            pairs.append((name, value))
+        if broken:
+            raise _InvalidError()
+        return config.SolverConfig(backend=backend, options=tuple(sorted(pairs)))
+
+    def _cooperation(self, raw: Any, path: Path_) -> tuple[config.CooperationProfile, ...]:
+        profiles = {p.name: p for p in config.builtin_profiles()}
+        if raw is None:
+            return tuple(profiles.values())
+        if not isinstance(raw, dict):
+            raise self.fail(path, "a mapping of profile name -> profile", type_name(raw))
+        broken = False
+        for name, body in raw.items():
+            base = dataclasses.asdict(profiles.get(name, config.CooperationProfile(name=name)))
+            try:
+                profile = self.build(
+                    config.CooperationProfile,
+                    body if body is not None else {},
+                    (*path, name),
+                    given={**base, "name": name},
+                )
+            except _InvalidError:
+                broken = True
+                continue
+            profiles[name] = profile
+        if broken:
+            raise _InvalidError()
+        return tuple(profiles.values())
+
+    def _lane_changes(self, raw: Any, path: Path_) -> tuple[config.LaneChange, ...]:
+        if raw is None:
+            raise self.fail((), "the key 'lane_changes'", "a mapping without it")
+        if not isinstance(raw, list):
+            raise self.fail(path, "a list of lane changes", type_name(raw))
+        out: list[config.LaneChange] = []
+        broken = False
+        for k, item in enumerate(raw):
+            try:
+                out.append(
+                    self.build(
+                        config.LaneChange, item, (*path, k), special={"chdvs": lambda r, p, k=k: self._chdvs(r, p, k)}
+                    )
+                )
+            except _InvalidError:
+                broken = True
+        if broken:
+            raise _InvalidError()
+        return tuple(out)
+
+    def _chdvs(self, raw: Any, path: Path_, k: int) -> tuple[config.Chdv, ...]:
+        raw = {} if raw is None else raw
+        if not isinstance(raw, dict):
+            raise self.fail(path, "a mapping of role -> CHDV", type_name(raw))
+        broken = False
+        for role in raw:
+            if role not in config.ROLES:
+                self.fail(
+                    (*path, role),
+                    "one of the roles " + ", ".join(config.ROLES),
+                    f"{role!r}",
+                    key=True,
+                    hint=did_you_mean(role, config.ROLES),
+                )
+                broken = True
+        out = []
+        for role in config.ROLES:
+            body = raw.get(role, {})
+            try:
+                out.append(
+                    self.build(
+                        config.Chdv,
+                        body if body is not None else {},
+                        (*path, role),
+                        given={"role": role, "id": f"lc{k}.{role}"},
+                    )
+                )
+            except _InvalidError:
+                broken = True
+        if broken:
+            raise _InvalidError()
+        return tuple(out)
+
+    def _sweep(self, raw: Any, path: Path_) -> config.Sweep | None:
+        if raw is None:
+            return None
+        special = {"grid": self._grid, "variants": self._variants, "report": self._report}
+        sweep: config.Sweep = self.build(config.Sweep, raw, path, special=special)
+        return sweep
+
+    def _grid(self, raw: Any, path: Path_) -> tuple[config.SweepAxis, ...]:
+        raw = {} if raw is None else raw
+        if not isinstance(raw, dict):
+            raise self.fail(path, "a mapping of field path -> values", type_name(raw))
+        axes = []
+        broken = False
+        for name, spec in raw.items():
+            try:
+                axes.append(config.SweepAxis(field=name, values=self._axis_values(name, spec, (*path, name))))
+            except _InvalidError:
+                broken = True
+        if broken:
+            raise _InvalidError()
+        return tuple(axes)
+
+    def _axis_values(self, name: str, spec: Any, path: Path_) -> tuple[float, ...]:
+        try:
+            info = field_info(name)
+        except FieldPathError as exc:
+            raise self.fail(path, "a path to a numeric scenario field", f"{name!r}: {exc}", key=True) from None
+        if not info.numeric:
+            raise self.fail(
+                path, "a path to a numeric scenario field", f"{name!r}, which holds a {info.type.__name__}", key=True
+            )
+
+        def number(v: Any, p: Path_) -> float:
+            if info.kind is not None:
+                try:
+                    return to_si(info.kind, v)
+                except UnitError as exc:
+                    raise self.fail(p, exc.expected, exc.found) from None
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise self.fail(p, "a number", _show(v))
+            if info.type is int and float(v) != int(v):
+                raise self.fail(p, "an integer", _show(v))
+            return float(v)
+
+        if isinstance(spec, list):
+            if not spec:
+                raise self.fail(path, "at least 1 item(s)", "0")
+            return tuple(number(v, (*path, i)) for i, v in enumerate(spec))
+        if isinstance(spec, dict):
+            extra = set(spec) - {"from", "to", "step", "num"}
+            if extra or not {"from", "to"} <= set(spec) or ("step" in spec) == ("num" in spec):
+                raise self.fail(path, "a list, or {from, to, step}, or {from, to, num}", f"keys {sorted(spec)}")
+            lo, hi = number(spec["from"], (*path, "from")), number(spec["to"], (*path, "to"))
+            if "num" in spec:
+                n = spec["num"]
+                if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                    raise self.fail((*path, "num"), "an integer >= 1", _show(n))
+                return tuple(lo + (hi - lo) * i / (n - 1) for i in range(n)) if n > 1 else (lo,)
+            step = number(spec["step"], (*path, "step"))
+            if step <= 0 or hi < lo:
+                raise self.fail(path, "from <= to and a positive step", f"from {lo}, to {hi}, step {step}")
+            count = math.floor((hi - lo) / step + 1e-9) + 1
+            if count > 10_000:
+                raise self.fail(path, "at most 10000 values", f"{count}")
+            return tuple(lo + i * step for i in range(count))
+        raise self.fail(path, "a list, or {from, to, step}, or {from, to, num}", type_name(spec))
+
+    def _variants(self, raw: Any, path: Path_) -> tuple[config.Variant, ...]:
+        if raw is None:
+            return (config.Variant(name="base"),)
+        if not isinstance(raw, list) or not raw:
+            raise self.fail(path, "a non-empty list of variants", type_name(raw))
+        out = []
+        broken = False
+        for i, item in enumerate(raw):
+            try:
+                if not isinstance(item, dict):
+                    raise self.fail((*path, i), "a mapping with name and set", type_name(item))
+                for key in item:
+                    if key not in ("name", "set"):
+                        self.fail(
+                            (*path, i, key),
+                            "one of the keys name, set",
+                            f"the unknown key {key!r}",
+                            key=True,
+                            hint=did_you_mean(key, ("name", "set")),
+                        )
+                        broken = True
+                name = item.get("name")
+                if not isinstance(name, str) or not name:
+                    raise self.fail(
+                        (*path, i, "name") if "name" in item else (*path, i),
+                        "a non-empty name",
+                        _show(name) if "name" in item else "a variant without one",
+                    )
+                overrides = self._overrides(item.get("set") or {}, (*path, i, "set"))
+                out.append(config.Variant(name=name, overrides=overrides))
+            except _InvalidError:
+                broken = True
+        if broken:
+            raise _InvalidError()
+        return tuple(out)
+
+    def _overrides(self, raw: Any, path: Path_) -> tuple[config.Override, ...]:
+        if not isinstance(raw, dict):
+            raise self.fail(path, "a mapping of field path -> value", type_name(raw))
+        out = []
+        broken = False
+        for name, value in raw.items():
+            p = (*path, name)
+            try:
+                info = field_info(name)
+            except FieldPathError as exc:
+                self.fail(p, "a path to a scenario field", f"{name!r}: {exc}", key=True)
+                broken = True
+                continue
+            try:
+                converted = self.value(
+                    info.type if not info.choices else Literal[info.choices], value, p, _unit_name(info.kind)
+                )
+            except _InvalidError:
+                broken = True
+                continue
+            if info.type is int and isinstance(converted, float):
+                converted = int(converted)
+            out.append(config.Override(path=name, value=converted))
+        if broken:
+            raise _InvalidError()
+        return tuple(out)
+
+    def _report(self, raw: Any, path: Path_) -> tuple[str, ...]:
+        if raw is None:
+            return config.OUTCOMES
+        if not isinstance(raw, list) or not raw:
+            raise self.fail(path, "a non-empty list of outcomes", type_name(raw))
+        broken = False
+        for i, item in enumerate(raw):
+            if item not in config.OUTCOMES:
+                hint = did_you_mean(item, config.OUTCOMES) if isinstance(item, str) else ""
+                self.fail((*path, i), "one of " + ", ".join(config.OUTCOMES), _show(item), hint=hint)
+                broken = True
+        if len(set(map(str, raw))) != len(raw):
+            self.fail(path, "no repeated items", "a repeated item")
+            broken = True
+        if broken:
+            raise _InvalidError()
+        return tuple(raw)
+
+
+def solver_options() -> dict[str, dict[str, str]]:
+    """Backend -> option -> JSON type, the closed lists of the schema's ``solver``."""
+    from cavlc.schema import schema
+
+    out: dict[str, dict[str, str]] = {}
+    for rule in schema()["properties"]["solver"]["allOf"]:
+        backend = rule["if"]["properties"]["backend"]["const"]
+        props = rule["then"]["properties"]["options"]["properties"]
+        out[backend] = {name: spec["type"] for name, spec in props.items()}
+    return out
+
+
+def _unit_name(kind: str | None) -> str:
+    """A field name whose suffix declares ``kind`` (for :meth:`_Converter.value`)."""
+    suffix = {"length": "_m", "duration": "_s", "speed": "_mps", "acceleration": "_mps2"}
+    return "value" + suffix[kind] if kind else "value"
+
+
+def _phrase(tp: Any, name: str) -> str:
+    kind = kind_of_field(name)
+    if kind is not None:
+        return describe(kind)
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(tp, "a value")
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, bool):
+        return str(value).lower()
+    if value is None:
+        return "null"
+    if isinstance(value, int | float):
+        return f"{type_name(value)} {value!r}"
+    return type_name(value)
+
+
+# --------------------------------------------------------------------------- semantic checks
+
+
+def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
+    """Checks that the schema cannot express; every problem is returned."""
+    out: list[Diagnostic] = []
+
+    def bad(path: Path_, expected: str, found: str, hint: str = "") -> None:
+        out.append(source.diagnostic(path, expected, found, hint=hint))
+
+    def positive(path: Path_, value: float, unit: str) -> None:
+        if not value > 0:
+            bad(path, "a positive value", f"{value:g} {unit}")
+
+    t = s.timing
+    positive(("road", "lane_width"), s.road.lane_width_m, "m")
+    if s.road.lanes < 1:
+        bad(("road", "lanes"), "at least 1 lane", str(s.road.lanes))
+    positive(("timing", "step"), t.step_s, "s")
+    if t.prediction_horizon < 1:
+        bad(("timing", "prediction_horizon"), "an integer >= 1", str(t.prediction_horizon))
+    if t.control_horizon < 1:
+        bad(("timing", "control_horizon"), "an integer >= 1", str(t.control_horizon))
+    elif t.control_horizon >= t.prediction_horizon >= 1:
+        bad(
+            ("timing", "control_horizon"),
+            f"a control horizon Nc < prediction horizon Np = {t.prediction_horizon} (paper: Np = Nc + 1)",
+            str(t.control_horizon),
+        )
+    if t.step_s > 0:
+        for key, value in (("max_wait", t.max_wait_s), ("max_time", t.max_time_s)):
+            steps = value / t.step_s
+            if value < 0 or abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+                bad(("timing", key), f"a non-negative multiple of the step ({t.step_s:g} s)", f"{value:g} s")
+        if t.max_time_s <= t.max_wait_s:
+            bad(("timing", "max_time"), f"more than max_wait ({t.max_wait_s:g} s)", f"{t.max_time_s:g} s")
+    v = s.vehicle
+    for key, value in (("length", v.length_m), ("width", v.width_m), ("buffer_radius", v.buffer_radius_m)):
+        positive(("vehicle", key), value, "m")
+    lim = s.limits
+    if not lim.d_max_mps2 < 0:
+        bad(("limits", "d_max"), "a negative deceleration", f"{lim.d_max_mps2:g} m/s^2")
+    for key, value in (
+        ("a_max", lim.a_max_mps2),
+        ("a_max_lane_change", lim.a_max_lane_change_mps2),
+        ("a_lat_max", lim.a_lat_max_mps2),
+    ):
+        positive(("limits", key), value, "m/s^2")
+    for key, value in (("l1", s.safety.l1_m), ("l2", s.safety.l2_m)):
+        positive(("safety", key), value, "m")
+    for f in dataclasses.fields(s.weights):
+        if getattr(s.weights, f.name) < 0:
+            bad(("weights", f.metadata.get("key", f.name)), "a value >= 0", f"{getattr(s.weights, f.name):g}")
+    for p in s.cooperation:
+        if not p.d_max_mps2 < 0:
+            bad(("cooperation", p.name, "d_max"), "a negative deceleration", f"{p.d_max_mps2:g} m/s^2")
+        if not p.a_max_mps2 > 0:
+            bad(("cooperation", p.name, "a_max"), "a positive acceleration", f"{p.a_max_mps2:g} m/s^2")
+        if p.d_max_mps2 < lim.d_max_mps2 or p.a_max_mps2 > lim.a_max_mps2:
+            bad(
+                ("cooperation", p.name),
+                f"an input range inside the limits [{lim.d_max_mps2:g}, {lim.a_max_mps2:g}] m/s^2",
+                f"[{p.d_max_mps2:g}, {p.a_max_mps2:g}] m/s^2",
+            )
+        if p.slack_weight < 0:
+            bad(("cooperation", p.name, "slack_weight"), "a value >= 0", f"{p.slack_weight:g}")
+    tr = s.traffic
+    positive(("traffic", "speed_mean"), tr.speed_mean_mps, "m/s")
+    if tr.speed_std_mps < 0:
+        bad(("traffic", "speed_std"), "a value >= 0", f"{tr.speed_std_mps:g} m/s")
+    if tr.seed < 0:
+        bad(("traffic", "seed"), "an integer >= 0", str(tr.seed))
+    if tr.headway.time_gap_s < 0:
+        bad(("traffic", "headway", "time_gap"), "a value >= 0", f"{tr.headway.time_gap_s:g} s")
+    centre_gap = tr.headway.standstill_m + v.length_m
+    if centre_gap <= 2 * v.buffer_radius_m:
+        bad(
+            ("traffic", "headway", "standstill"),
+            f"a standstill gap of more than {2 * v.buffer_radius_m - v.length_m:g} m, so that generated "
+            "vehicles' buffer circles do not overlap",
+            f"{tr.headway.standstill_m:g} m",
+        )
+    if s.controller.tcav_accel_mps2 is not None and not s.controller.tcav_accel_mps2 > 0:
+        bad(("controller", "tcav_accel"), "a positive acceleration or null", f"{s.controller.tcav_accel_mps2:g}")
+    _check_vehicles(s, bad)
+    if s.sweep is not None:
+        _check_sweep(s, source, bad)
+    return out
+
+
+def _check_vehicles(s: config.Scenario, bad: Any) -> None:
+    lanes = s.road.lanes
+    if not 0 <= s.cav.lane < lanes:
+        bad(("cav", "lane"), f"a lane from 0 to {lanes - 1}", str(s.cav.lane))
+    if s.cav.speed_mps is not None and not s.cav.speed_mps > 0:
+        bad(("cav", "speed"), "a positive speed", f"{s.cav.speed_mps:g} m/s")
+    ids: dict[str, Path_] = {s.cav.id: ("cav", "id")}
+    names = {p.name for p in s.cooperation}
+    lane = s.cav.lane
+    for k, lc in enumerate(s.lane_changes):
+        base: Path_ = ("lane_changes", k)
+        if not 0 <= lc.target_lane < lanes:
+            bad((*base, "target_lane"), f"a lane from 0 to {lanes - 1}", str(lc.target_lane))
+        elif abs(lc.target_lane - lane) != 1:
+            bad((*base, "target_lane"), f"a lane adjacent to lane {lane}, where the TCAV is then", str(lc.target_lane))
+        lane = lc.target_lane
+        positioned = []
+        for c in lc.chdvs:
+            cpath: Path_ = (*base, "chdvs", c.role)
+            if c.id in ids:
+                bad((*cpath, "id"), "a vehicle id used once", repr(c.id), f"also the id of {display_path(ids[c.id])}")
+            else:
+                ids[c.id] = (*cpath, "id")
+            if c.cooperation not in names:
+                bad(
+                    (*cpath, "cooperation"),
+                    "the name of a cooperation profile: " + ", ".join(sorted(names)),
+                    repr(c.cooperation),
+                    did_you_mean(c.cooperation, sorted(names)),
+                )
+            if c.speed_mps is not None and not c.speed_mps > 0:
+                bad((*cpath, "speed"), "a positive speed", f"{c.speed_mps:g} m/s")
+            if c.position_m is not None:
+                positioned.append(c)
+        # Required order along the lane, and no overlapping buffer circles (same lane).
+        for rear, front in itertools.pairwise(positioned):
+            assert rear.position_m is not None and front.position_m is not None
+            path = (*base, "chdvs", front.role, "position")
+            if front.position_m <= rear.position_m:
+                bad(
+                    path,
+                    f"{front.role} ahead of {rear.role} (order FHDV2 < FHDV1 < PHDV1 < PHDV2)",
+                    f"{front.position_m:g} m against {rear.role} at {rear.position_m:g} m",
+                )
+            elif front.position_m - rear.position_m <= 2 * s.vehicle.buffer_radius_m:
+                bad(
+                    path,
+                    f"more than {2 * s.vehicle.buffer_radius_m:g} m from {rear.role}, so that their "
+                    "buffer circles do not overlap",
+                    f"{front.position_m - rear.position_m:g} m",
+                )
+        for c in positioned:
+            assert c.position_m is not None
+            behind = c.role.startswith("F")
+            if (behind and c.position_m >= 0) or (not behind and c.position_m <= 0):
+                side = "behind (negative)" if behind else "ahead of (positive)"
+                bad(
+                    (*base, "chdvs", c.role, "position"),
+                    f"a position {side} the TCAV for {c.role}",
+                    f"{c.position_m:g} m",
+                )
+
+
+def _check_sweep(s: config.Scenario, source: Source, bad: Any) -> None:
+    assert s.sweep is not None
+    sw = s.sweep
+    if sw.samples < 1:
+        bad(("sweep", "samples"), "an integer >= 1", str(sw.samples))
+    if sw.seed < 0:
+        bad(("sweep", "seed"), "an integer >= 0", str(sw.seed))
+    seen: set[str] = set()
+    names = {p.name for p in s.cooperation}
+    for i, variant in enumerate(sw.variants):
+        if variant.name in seen:
+            bad(("sweep", "variants", i, "name"), "a variant name used once", repr(variant.name))
+        seen.add(variant.name)
+        for o in variant.overrides:
+            path = ("sweep", "variants", i, "set", o.path)
+            _, count = set_path(s, o.path, o.value)
+            if count == 0:
+                bad(path, "a path that matches a field of this scenario", repr(o.path), "it matches nothing")
+            if o.path.endswith(".cooperation") and o.value not in names:
+                bad(path, "the name of a cooperation profile: " + ", ".join(sorted(names)), repr(o.value))
+    for axis in sw.axes:
+        _, count = set_path(s, axis.field, axis.values[0])
+        if count == 0:
+            bad(
+                ("sweep", "grid", axis.field),
+                "a path that matches a field of this scenario",
+                repr(axis.field),
+                "it matches nothing",
+            )
+
+
+# --------------------------------------------------------------------------- dumping
+
+
+def to_document(s: config.Scenario) -> dict[str, Any]:
+    """The scenario as a YAML-ready document in SI numbers (inverse of loading)."""
+    doc = _dump(s)
+    doc["cooperation"] = {p.name: _dump(p) for p in s.cooperation}
+    doc["lane_changes"] = [
+        {"target_lane": lc.target_lane, "chdvs": {c.role: _dump(c) for c in lc.chdvs}} for lc in s.lane_changes
+    ]
+    doc["solver"] = {"backend": s.solver.backend, "options": dict(s.solver.options)}
+    if s.sweep is not None:
+        sw = s.sweep
+        doc["sweep"] = {
+            "samples": sw.samples,
+            "seed": sw.seed,
+            "grid": {a.field: list(a.values) for a in sw.axes},
+            "variants": [{"name": v.name, "set": {o.path: o.value for o in v.overrides}} for v in sw.variants],
+            "report": list(sw.report),
+        }
+    return doc
+
+
+def _dump(obj: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, f in public_fields(type(obj)).items():
+        value = getattr(obj, f.name)
+        if value is None:
+            continue
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            out[key] = _dump(value)
+        elif not isinstance(value, tuple):
+            out[key] = value
+    return out
