@@ -168,6 +168,9 @@ class Controller:
 
     tcav_accel_mps2: float | None = None  # [m/s^2]; None: the paper's min(a, a_max^L)
     abort_on_infeasible: bool = True  # abort back to the lane centre when no safe fallback exists
+    circle_margin_m: float = 0.05  # "not touch" margin added to the buffer-circle distance [m]
+    tracking_extra_gap_m: float = 1.0  # CHDVs track the required gap plus this [m]
+    gap_slack_weight: float = 1.0e4  # weight of softened gap rows (last-resort relaxation only)
 
 
 @dataclass(frozen=True)

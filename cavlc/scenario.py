@@ -66,9 +66,20 @@ def _further_problems(source: Source, reported: list[Diagnostic]) -> list[Diagno
         return [
             d
             for d in exc.diagnostics
-            if not any(d.path == p or d.path.startswith(p + ".") or d.path.startswith(p + "[") for p in bad_paths if p)
+            if d not in reported
+            and not _dropped_required(d, bad_paths)
+            and not any(d.path == p or d.path.startswith(p + ".") or d.path.startswith(p + "[") for p in bad_paths if p)
         ]
     return []
+
+
+def _dropped_required(d: Diagnostic, dropped: set[str]) -> bool:
+    """Whether ``d`` is "missing key k" for a key that is present but was dropped as invalid."""
+    prefix = "the key '"
+    if not (d.expected.startswith(prefix) and d.expected.endswith("'")):
+        return False
+    key = d.expected[len(prefix) : -1]
+    return (f"{d.path}.{key}" if d.path else key) in dropped
 
 
 def _paths_of(source: Source, shown: set[str]) -> list[Path_]:
@@ -308,6 +319,8 @@ class _Converter:
             raise self.fail((), "the key 'lane_changes'", "a mapping without it")
         if not isinstance(raw, list):
             raise self.fail(path, "a list of lane changes", type_name(raw))
+        if not raw:
+            raise self.fail(path, "at least 1 lane change", "an empty list")
         out: list[config.LaneChange] = []
         broken = False
         for k, item in enumerate(raw):
@@ -549,8 +562,8 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
     """Checks that the schema cannot express; every problem is returned."""
     out: list[Diagnostic] = []
 
-    def bad(path: Path_, expected: str, found: str, hint: str = "") -> None:
-        out.append(source.diagnostic(path, expected, found, hint=hint))
+    def bad(path: Path_, expected: str, found: str, hint: str = "", *, key: bool = False) -> None:
+        out.append(source.diagnostic(path, expected, found, hint=hint, key=key))
 
     def positive(path: Path_, value: float, unit: str) -> None:
         if not value > 0:
@@ -712,7 +725,7 @@ def _check_sweep(s: config.Scenario, source: Source, bad: Any) -> None:
             path = ("sweep", "variants", i, "set", o.path)
             _, count = set_path(s, o.path, o.value)
             if count == 0:
-                bad(path, "a path that matches a field of this scenario", repr(o.path), "it matches nothing")
+                bad(path, "a path that matches a field of this scenario", repr(o.path), "it matches nothing", key=True)
             if o.path.endswith(".cooperation") and o.value not in names:
                 bad(path, "the name of a cooperation profile: " + ", ".join(sorted(names)), repr(o.value))
     for axis in sw.axes:
@@ -723,6 +736,7 @@ def _check_sweep(s: config.Scenario, source: Source, bad: Any) -> None:
                 "a path that matches a field of this scenario",
                 repr(axis.field),
                 "it matches nothing",
+                key=True,
             )
 
 

@@ -106,7 +106,9 @@ def read_trace(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
             try:
                 metadata = json.loads(first[len(META_KEY) + 3 :])
             except json.JSONDecodeError as exc:
-                raise TraceFileError(f"{path}:1:{exc.pos + len(META_KEY) + 4}: expected JSON metadata, found {exc.msg}")
+                raise TraceFileError(
+                    f"{path}:1:{exc.pos + len(META_KEY) + 4}: expected JSON metadata, found {exc.msg}"
+                ) from None
             reader = csv.reader(handle)
             try:
                 names = next(reader)

@@ -46,7 +46,26 @@ _FLOAT = re.compile(
 
 
 class _Loader(yaml.SafeLoader):
-    """A SafeLoader that resolves plain scalars by the YAML 1.2 core schema."""
+    """A SafeLoader that resolves plain scalars by the YAML 1.2 core schema.
+
+    It also records where each alias (``*name``) is used: the composed node
+    of an alias is the anchored node itself, whose marks are those of the
+    anchor, so problems found at an alias would otherwise point there.
+    ``alias_marks[(id(parent), index)]`` is the alias's (line, column), with
+    ``index`` the item index in a sequence or ``id(key_node)`` in a mapping.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self.alias_marks: dict[tuple[int, int], tuple[int, int]] = {}
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        if parent is not None and self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark  # type: ignore[no-untyped-call]
+            slot = index if isinstance(index, int) else id(index)
+            self.alias_marks[(id(parent), slot)] = (mark.line + 1, mark.column + 1)
+        node: yaml.Node | None = super().compose_node(parent, index)
+        return node
 
 
 _Loader.yaml_implicit_resolvers = {}
@@ -139,8 +158,9 @@ def parse_source(raw: bytes, name: str) -> Source:
                 "a tab",
                 "YAML does not allow tabs for indentation",
             )
+    loader = _Loader(text)
     try:
-        node = yaml.compose(text, Loader=_Loader)
+        node = loader.get_single_node()
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line, column = (mark.line + 1, mark.column + 1) if mark else (1, 1)
@@ -152,10 +172,12 @@ def parse_source(raw: bytes, name: str) -> Source:
         raise fail(1, 1, "valid YAML", str(exc)) from None
     except RecursionError:
         raise fail(1, 1, f"nesting at most {MAX_DEPTH} levels deep", "deeper nesting") from None
+    finally:
+        loader.dispose()
     if node is None:
         raise fail(1, 1, "a mapping of scenario fields", "an empty document")
     source = Source(file=name, data={}, text=text)
-    builder = _Builder(source)
+    builder = _Builder(source, loader.alias_marks)
     data = builder.build(node, (), 0)
     if builder.errors:
         raise ScenarioError(builder.errors)
@@ -174,18 +196,31 @@ class _TooLargeError(Exception):
 class _Builder:
     """Turns a composed node graph into plain data with a node budget."""
 
-    def __init__(self, source: Source) -> None:
+    def __init__(self, source: Source, alias_marks: dict[tuple[int, int], tuple[int, int]] | None = None) -> None:
         self.source = source
+        self.alias_marks = alias_marks or {}
         self.errors: list[Diagnostic] = []
         self.count = 0
         self.active: set[int] = set()
+        #: The outermost alias being expanded (its path and where it is used),
+        #: where an exceeded node budget is reported.
+        self.outer_alias: tuple[Path_, tuple[int, int]] | None = None
 
-    def _error(self, node: yaml.Node, path: Path_, expected: str, found: str, hint: str = "") -> None:
+    def _error(
+        self,
+        node: yaml.Node,
+        path: Path_,
+        expected: str,
+        found: str,
+        hint: str = "",
+        at: tuple[int, int] | None = None,
+    ) -> None:
+        line, column = at or (node.start_mark.line + 1, node.start_mark.column + 1)
         self.errors.append(
             Diagnostic(
                 self.source.file,
-                node.start_mark.line + 1,
-                node.start_mark.column + 1,
+                line,
+                column,
                 display_path(path),
                 expected,
                 found,
@@ -199,23 +234,35 @@ class _Builder:
         except _TooLargeError:
             return None
 
-    def _build(self, node: yaml.Node, path: Path_, depth: int) -> Any:
+    def _build(self, node: yaml.Node, path: Path_, depth: int, at: tuple[int, int] | None = None) -> Any:
+        """``at``: where the alias naming ``node`` is used, if it is one."""
+        if at is None or self.outer_alias is not None:
+            return self._build_node(node, path, depth, at)
+        self.outer_alias = (path, at)
+        try:
+            return self._build_node(node, path, depth, at)
+        finally:
+            self.outer_alias = None
+
+    def _build_node(self, node: yaml.Node, path: Path_, depth: int, at: tuple[int, int] | None) -> Any:
         self.count += 1
         if self.count > MAX_NODES:
+            where, alias_at = self.outer_alias or (path, None)
             self._error(
                 node,
-                path,
+                where,
                 f"a document of at most {MAX_NODES} nodes",
                 "more once aliases are expanded",
                 "an alias bomb?",
+                at=alias_at,
             )
             raise _TooLargeError
         if depth > MAX_DEPTH:
             self._error(node, path, f"nesting at most {MAX_DEPTH} levels deep", "deeper nesting")
             raise _TooLargeError
-        self.source.marks.setdefault(path, (node.start_mark.line + 1, node.start_mark.column + 1))
+        self.source.marks.setdefault(path, at or (node.start_mark.line + 1, node.start_mark.column + 1))
         if id(node) in self.active:
-            self._error(node, path, "no recursive aliases", "an alias that contains itself")
+            self._error(node, path, "no recursive aliases", "an alias that contains itself", at=at)
             return None
         if isinstance(node, yaml.ScalarNode):
             return self._scalar(node, path)
@@ -224,7 +271,10 @@ class _Builder:
             if isinstance(node, yaml.SequenceNode):
                 if node.tag != _TAG + "seq":
                     self._error(node, path, "no YAML tags", f"the tag {node.tag!r}")
-                return [self._build(item, (*path, i), depth + 1) for i, item in enumerate(node.value)]
+                return [
+                    self._build(item, (*path, i), depth + 1, self.alias_marks.get((id(node), i)))
+                    for i, item in enumerate(node.value)
+                ]
             assert isinstance(node, yaml.MappingNode)
             return self._mapping(node, path, depth)
         finally:
@@ -255,7 +305,7 @@ class _Builder:
                 continue
             first_line[key] = key_node.start_mark.line + 1
             self.source.key_marks[child] = (key_node.start_mark.line + 1, key_node.start_mark.column + 1)
-            out[key] = self._build(value_node, child, depth + 1)
+            out[key] = self._build(value_node, child, depth + 1, self.alias_marks.get((id(node), id(key_node))))
         return out
 
     def _scalar(self, node: yaml.ScalarNode, path: Path_) -> Any:
