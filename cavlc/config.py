@@ -171,6 +171,9 @@ class Controller:
     circle_margin_m: float = 0.05  # "not touch" margin added to the buffer-circle distance [m]
     tracking_extra_gap_m: float = 1.0  # CHDVs track the required gap plus this [m]
     gap_slack_weight: float = 1.0e4  # weight of softened gap rows (last-resort relaxation only)
+    # speeds of a later lane change's CHDVs: "tcav" = the TCAV's speed at hand-over plus the drawn
+    # deviation from the mean; "traffic" = N(speed_mean, speed_std) like the first lane change
+    later_lane_speeds: Literal["tcav", "traffic"] = "tcav"
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,282 @@
+r"""The solver boundary: a dense QP, its result, and two ways to solve it.
+
+A problem here is
+
+.. math::
+
+    \min_z \tfrac12 z^\top P z + q^\top z
+    \quad\text{s.t.}\quad G z \le h,\; lb \le z \le ub .
+
+Nothing a solver does escapes this module as an exception: every failure
+becomes a :class:`QPStatus`. A solution is only reported ``SOLVED`` when the
+backend says so *and* its constraint residual, recomputed here, is below
+``tolerance`` (some backends hand back garbage ``x`` with a failed status).
+
+Two paths:
+
+- :func:`solve_with_qpsolvers`: any backend installed for ``qpsolvers``
+  (``scenario.solver.backend``, options passed through as keyword arguments);
+- :class:`NativePiqp`: ``piqp.DenseSolver`` set up once per QP *structure*
+  (same P and G, identified by :attr:`QP.structure_key`) and then only
+  ``update`` + ``solve``. Used when the backend is ``"piqp"``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Hashable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+#: Largest constraint violation accepted in a solution [same units as h].
+DEFAULT_TOLERANCE = 1e-6
+
+
+class QPStatus(enum.Enum):
+    """What came of a solve."""
+
+    SOLVED = "solved"
+    INFEASIBLE = "infeasible"
+    MAX_ITER = "max_iter"
+    NUMERICAL = "numerical"
+    ERROR = "error"
+
+
+@dataclass(frozen=True, eq=False)
+class QP:
+    """A dense QP ``min 1/2 z'Pz + q'z  s.t.  G z <= h, lb <= z <= ub``.
+
+    ``structure_key``: QPs that share a key have identical ``P`` and ``G``
+    (only ``q``, ``h``, ``lb``, ``ub`` differ); the native PIQP path then
+    reuses its factorisation set-up. ``None`` means "set up every time".
+    """
+
+    P: FloatArray
+    q: FloatArray
+    G: FloatArray | None = None
+    h: FloatArray | None = None
+    lb: FloatArray | None = None
+    ub: FloatArray | None = None
+    structure_key: Hashable | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.q.shape[0])
+
+    @property
+    def m(self) -> int:
+        return 0 if self.G is None else int(self.G.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class QPResult:
+    """The outcome of one solve. ``x`` is ``None`` unless ``status`` is SOLVED."""
+
+    x: FloatArray | None
+    status: QPStatus
+    iterations: int | None = None
+    solve_time_s: float = field(default=0.0)  # wall time of the solve [s]
+    residual: float = math.nan  # max constraint violation of the backend's x (nan if none)
+    message: str = ""
+
+    @property
+    def solved(self) -> bool:
+        return self.status is QPStatus.SOLVED
+
+
+def constraint_residual(qp: QP, x: FloatArray) -> float:
+    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` (0 when all hold)."""
+    worst = 0.0
+    if qp.G is not None and qp.h is not None and qp.G.shape[0] > 0:
+        worst = max(worst, float(np.max(qp.G @ x - qp.h)))
+    if qp.lb is not None:
+        worst = max(worst, float(np.max(qp.lb - x)))
+    if qp.ub is not None:
+        worst = max(worst, float(np.max(x - qp.ub)))
+    return worst
+
+
+def validate(qp: QP) -> str | None:
+    """What is wrong with the shapes or values of ``qp`` (``None`` if nothing).
+
+    Checked before any backend sees the problem: PIQP crashes the process on
+    inconsistent shapes, and its ``update()`` only prints errors.
+    """
+    n = qp.q.shape[0] if qp.q.ndim == 1 else -1
+    if n < 1 or qp.P.shape != (n, n):
+        return f"P must be ({n}, {n}) for q of shape {qp.q.shape}, got {qp.P.shape}"
+    if (qp.G is None) != (qp.h is None):
+        return "G and h must be given together"
+    if qp.G is not None and qp.h is not None and (qp.G.ndim != 2 or qp.G.shape[1] != n
+                                                   or qp.h.shape != (qp.G.shape[0],)):
+        return f"G must be (m, {n}) and h (m,), got {qp.G.shape} and {qp.h.shape}"
+    for name, b in (("lb", qp.lb), ("ub", qp.ub)):
+        if b is not None and b.shape != (n,):
+            return f"{name} must be ({n},), got {b.shape}"
+    if not (np.all(np.isfinite(qp.P)) and np.all(np.isfinite(qp.q))):
+        return "P and q must be finite"
+    if qp.G is not None and qp.h is not None and not (np.all(np.isfinite(qp.G)) and not np.any(np.isnan(qp.h))):
+        return "G must be finite and h not NaN"
+    for name, b in (("lb", qp.lb), ("ub", qp.ub)):
+        if b is not None and np.any(np.isnan(b)):
+            return f"{name} must not be NaN"
+    return None
+
+
+def _bounds_conflict(qp: QP, tolerance: float) -> bool:
+    return qp.lb is not None and qp.ub is not None and bool(np.any(qp.lb > qp.ub + tolerance))
+
+
+def _checked(qp: QP, x: FloatArray | None, status: QPStatus, iterations: int | None,
+             elapsed_s: float, tolerance: float, message: str = "") -> QPResult:
+    """Accept ``x`` only if the backend solved it and the residual is below ``tolerance``."""
+    if x is None or not np.all(np.isfinite(x)):
+        bad = QPStatus.NUMERICAL if status is QPStatus.SOLVED else status
+        return QPResult(None, bad, iterations, elapsed_s, math.nan, message or "no finite x")
+    res = constraint_residual(qp, x)
+    if status is not QPStatus.SOLVED:
+        return QPResult(None, status, iterations, elapsed_s, res, message)
+    if res > tolerance:
+        return QPResult(None, QPStatus.NUMERICAL, iterations, elapsed_s, res,
+                        f"residual {res:.3g} above tolerance {tolerance:.3g}")
+    return QPResult(x, QPStatus.SOLVED, iterations, elapsed_s, res, message)
+
+
+def _piqp_status(status: Any) -> QPStatus:
+    import piqp
+
+    if status == piqp.PIQP_SOLVED:
+        return QPStatus.SOLVED
+    if status in (piqp.PIQP_PRIMAL_INFEASIBLE, piqp.PIQP_DUAL_INFEASIBLE):
+        return QPStatus.INFEASIBLE
+    if status == piqp.PIQP_MAX_ITER_REACHED:
+        return QPStatus.MAX_ITER
+    if status == piqp.PIQP_NUMERICS:
+        return QPStatus.NUMERICAL
+    return QPStatus.ERROR
+
+
+def solve_with_qpsolvers(qp: QP, backend: str, options: Mapping[str, Any] | None = None,
+                         tolerance: float = DEFAULT_TOLERANCE) -> QPResult:
+    """Solve through ``qpsolvers.solve_problem(problem, solver=backend, **options)``."""
+    problem_error = validate(qp)
+    if problem_error is not None:
+        return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
+    if _bounds_conflict(qp, tolerance):
+        return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
+    t0 = time.perf_counter()
+    try:
+        import qpsolvers
+
+        problem = qpsolvers.Problem(qp.P, qp.q, qp.G, qp.h, None, None, qp.lb, qp.ub)
+        sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
+    except Exception as exc:  # a backend failure is a status, never an exception
+        return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan,
+                        f"{type(exc).__name__}: {exc}")
+    elapsed = time.perf_counter() - t0
+    iterations: int | None = None
+    status = QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE
+    info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
+    if info is not None and hasattr(info, "status") and backend == "piqp":
+        status = _piqp_status(info.status)
+        iterations = int(getattr(info, "iter", 0))
+    x = None if sol.x is None else np.array(sol.x, dtype=np.float64)
+    return _checked(qp, x, status, iterations, elapsed, tolerance)
+
+
+class NativePiqp:
+    """``piqp.DenseSolver`` kept per QP structure: setup once, then update + solve.
+
+    Options are settings of ``piqp`` (``eps_abs``, ``max_iter``, ...); an
+    unknown name is rejected when the object is made (``ValueError``).
+    """
+
+    def __init__(self, options: Mapping[str, Any] | None = None,
+                 tolerance: float = DEFAULT_TOLERANCE) -> None:
+        import piqp
+
+        self._piqp = piqp
+        self.options = dict(options or {})
+        self.tolerance = tolerance
+        probe = piqp.DenseSolver()
+        unknown = sorted(k for k in self.options if not hasattr(probe.settings, k))
+        if unknown:
+            raise ValueError(f"unknown piqp settings {unknown}; expected names of piqp.DenseSolver().settings")
+        self._solvers: dict[Hashable, tuple[Any, tuple[int, int]]] = {}
+        self._current: Any = None
+
+    def _new_solver(self) -> Any:
+        solver = self._piqp.DenseSolver()
+        for k, v in self.options.items():
+            setattr(solver.settings, k, v)
+        return solver
+
+    def solve(self, qp: QP) -> QPResult:
+        problem_error = validate(qp)
+        if problem_error is not None:
+            return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
+        if _bounds_conflict(qp, self.tolerance):
+            return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
+        t0 = time.perf_counter()
+        try:
+            status = self._setup_or_update_and_solve(qp)
+            result = self._current.result
+            x = np.array(result.x, dtype=np.float64, copy=True)  # result.x is overwritten by the next solve
+            iterations = int(result.info.iter)
+        except Exception as exc:
+            if qp.structure_key is not None:
+                self._solvers.pop(qp.structure_key, None)
+            return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan,
+                            f"{type(exc).__name__}: {exc}")
+        return _checked(qp, x, _piqp_status(status), iterations, time.perf_counter() - t0, self.tolerance)
+
+    def _setup_or_update_and_solve(self, qp: QP) -> Any:
+        n, m = qp.n, qp.m
+        G = None if qp.G is None else np.asfortranarray(qp.G)
+        key = qp.structure_key
+        cached = self._solvers.get(key) if key is not None else None
+        if cached is not None and cached[1] == (n, m):
+            solver = cached[0]
+            # keyword arguments only (piqp 0.7); shapes checked above since update() only prints errors
+            solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+        else:
+            solver = self._new_solver()
+            solver.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+            if key is not None:
+                self._solvers[key] = (solver, (n, m))
+        self._current = solver
+        return solver.solve()
+
+
+class QPSolver:
+    """The solver the controller uses, chosen from ``scenario.solver``.
+
+    ``backend == "piqp"`` (and ``native=True``) uses :class:`NativePiqp`;
+    any other installed qpsolvers backend goes through
+    :func:`solve_with_qpsolvers`.
+    """
+
+    def __init__(self, backend: str = "piqp", options: Mapping[str, Any] | None = None,
+                 native: bool = True, tolerance: float = DEFAULT_TOLERANCE) -> None:
+        import qpsolvers
+
+        if backend not in qpsolvers.available_solvers:
+            raise ValueError(
+                f"QP backend {backend!r} is not installed; installed: {sorted(qpsolvers.available_solvers)}"
+            )
+        self.backend = backend
+        self.options = dict(options or {})
+        self.tolerance = tolerance
+        self._native = NativePiqp(self.options, tolerance) if (native and backend == "piqp") else None
+
+    def solve(self, qp: QP) -> QPResult:
+        if self._native is not None:
+            return self._native.solve(qp)
+        return solve_with_qpsolvers(qp, self.backend, self.options, self.tolerance)

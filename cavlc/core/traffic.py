@@ -1,0 +1,110 @@
+"""Initial states of the TCAV and of each lane change's four CHDVs (assumptions 1 and 5).
+
+Speeds. One ``numpy.random.default_rng(traffic.seed)`` stream, drawn once at
+t = 0 in a fixed order: the TCAV's speed first (drawn even when
+``cav.speed_mps`` overrides it, so the stream does not shift), then four
+speeds per lane change in ``ROLES`` order, all ~ N(speed_mean, speed_std),
+clipped at 0. Every lane change's speeds are thus fixed at t = 0 and do not
+depend on how earlier lane changes went (paired comparisons across variants
+stay paired).
+
+Positions. A lane change's CHDVs are placed when that lane change begins,
+relative to the TCAV's position at that moment: the gap centre between FHDV1
+and PHDV1 is at ``x_TCAV - cav.offset_m`` (the same offset for every lane
+change); bumper-to-bumper spacing from the *follower's* speed
+(``traffic.headway``): PHDV1 - FHDV1 = L + g(v_FHDV1), FHDV1 - FHDV2 =
+L + g(v_FHDV2), PHDV2 - PHDV1 = L + g(v_PHDV1), centre to centre, with
+g(v) = standstill + time_gap * v (``time_gap``) or standstill (``constant``).
+The TCAV arrives from a lane change faster than it started (it accelerated
+by a_max^L during the manoeuvre). ``controller.later_lane_speeds`` decides
+what a later lane's speeds are relative to: ``"tcav"`` (default) shifts the
+drawn speeds so their mean is the TCAV's speed at hand-over (the next lane
+flows about as fast as the TCAV arrives: each lane change starts from the
+same relative situation as the first); ``"traffic"`` keeps N(mean, std),
+so the later lane is several m/s slower than the TCAV. An explicit ``position_m`` (relative to the
+TCAV then) or ``speed_mps`` of a CHDV overrides the generated value.
+Lane centre y of lane k is ``k * lane_width``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cavlc.config import ROLES, CooperationProfile, Headway, Scenario
+
+
+@dataclass(frozen=True)
+class ChdvInit:
+    """A CHDV's initial state for its lane change."""
+
+    id: str
+    role: str
+    lane_change: int
+    lane: int
+    x_m: float
+    v_mps: float
+    profile: CooperationProfile
+
+
+@dataclass(frozen=True)
+class SpeedDraw:
+    """The speeds drawn at t = 0: the TCAV's and, per lane change, one per role (ROLES order)."""
+
+    tcav_mps: float
+    chdvs_mps: tuple[tuple[float, ...], ...]
+
+
+def bumper_gap_m(headway: Headway, follower_speed_mps: float) -> float:
+    """Bumper-to-bumper spacing behind a leader for a follower at ``follower_speed_mps`` (assumption 1)."""
+    if headway.policy == "constant":
+        return headway.standstill_m
+    return headway.standstill_m + headway.time_gap_s * max(follower_speed_mps, 0.0)
+
+
+def lane_center_y_m(scenario: Scenario, lane: int) -> float:
+    return lane * scenario.road.lane_width_m
+
+
+def draw_speeds(scenario: Scenario) -> SpeedDraw:
+    """All random speeds of a run, in the fixed order documented above."""
+    tr = scenario.traffic
+    rng = np.random.default_rng(tr.seed)
+    tcav = float(rng.normal(tr.speed_mean_mps, tr.speed_std_mps))
+    if scenario.cav.speed_mps is not None:
+        tcav = scenario.cav.speed_mps
+    per_lc = []
+    for _ in scenario.lane_changes:
+        draws = rng.normal(tr.speed_mean_mps, tr.speed_std_mps, size=len(ROLES))
+        per_lc.append(tuple(float(max(v, 0.0)) for v in draws))
+    return SpeedDraw(max(tcav, 0.0), tuple(per_lc))
+
+
+def place_chdvs(scenario: Scenario, index: int, tcav_x_m: float, speeds: SpeedDraw,
+                speed_reference_mps: float | None = None) -> dict[str, ChdvInit]:
+    """The CHDVs of lane change ``index``, placed around the TCAV at ``tcav_x_m`` (role -> state).
+
+    ``speed_reference_mps``: if given, the drawn speeds are shifted so that
+    their mean is this speed instead of ``traffic.speed_mean`` (the
+    ``controller.later_lane_speeds = "tcav"`` reading for later lane changes).
+    """
+    shift = 0.0 if speed_reference_mps is None else speed_reference_mps - scenario.traffic.speed_mean_mps
+    lc = scenario.lane_changes[index]
+    L = scenario.vehicle.length_m
+    hw = scenario.traffic.headway
+    v: dict[str, float] = {}
+    for role, drawn in zip(ROLES, speeds.chdvs_mps[index], strict=True):
+        given = lc.chdv(role).speed_mps
+        v[role] = max(drawn + shift, 0.0) if given is None else given
+    centre = tcav_x_m - scenario.cav.offset_m
+    span = L + bumper_gap_m(hw, v["FHDV1"])
+    x = {"FHDV1": centre - 0.5 * span, "PHDV1": centre + 0.5 * span}
+    x["FHDV2"] = x["FHDV1"] - (L + bumper_gap_m(hw, v["FHDV2"]))
+    x["PHDV2"] = x["PHDV1"] + (L + bumper_gap_m(hw, v["PHDV1"]))
+    out: dict[str, ChdvInit] = {}
+    for role in ROLES:
+        c = lc.chdv(role)
+        xi = x[role] if c.position_m is None else tcav_x_m + c.position_m
+        out[role] = ChdvInit(c.id, role, index, lc.target_lane, xi, v[role], scenario.profile(c.cooperation))
+    return out
