@@ -174,6 +174,9 @@ class Controller:
     # speeds of a later lane change's CHDVs: "tcav" = the TCAV's speed at hand-over plus the drawn
     # deviation from the mean; "traffic" = N(speed_mean, speed_std) like the first lane change
     later_lane_speeds: Literal["tcav", "traffic"] = "tcav"
+    # clip velocity rows to the speeds the input range can reach from the current state (no
+    # infeasibility from the current speed alone); False: the paper's rows as printed
+    reachable_velocity_rows: bool = True
 
 
 @dataclass(frozen=True)

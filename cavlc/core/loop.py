@@ -56,7 +56,7 @@ from cavlc.core.planner import (
     path_plan,
     plan_lane_change,
 )
-from cavlc.core.qp import QPSolver, QPStatus
+from cavlc.core.qp import QPSolver, QPStatus, SolvesQP
 from cavlc.core.traffic import SpeedDraw, draw_speeds, lane_center_y_m, place_chdvs
 
 FloatArray = NDArray[np.float64]
@@ -65,6 +65,9 @@ FloatArray = NDArray[np.float64]
 COMPLETION_Y_TOL_M = 0.05
 #: Heading tolerance for "heading ~ 0" at completion [rad].
 COMPLETION_HEADING_TOL_RAD = 0.01
+
+#: Share of the lateral distance after which the TCAV no longer aborts (point of no return).
+ABORT_MAX_PROGRESS = 0.5
 
 EventKind = Literal["feasible", "waiting", "infeasible_start", "lane_change_started", "completed",
                     "aborted", "solver_failure", "fallback"]
@@ -265,21 +268,27 @@ def _waiting_references(hold: TcavPlan, start: TcavPlan) -> dict[str, TcavPlan]:
     return {"FHDV1": lo, "PHDV1": hi}
 
 
-def run_scenario(scenario: Scenario, observer: Observer | None = None) -> RunResult:
-    """Run the whole lane-change sequence of ``scenario`` in closed loop."""
-    return _Run(scenario, observer or NullObserver()).run()
+def run_scenario(scenario: Scenario, observer: Observer | None = None, *,
+                 solver: SolvesQP | None = None) -> RunResult:
+    """Run the whole lane-change sequence of ``scenario`` in closed loop.
+
+    ``solver`` replaces the one built from ``scenario.solver`` (for tests,
+    e.g. a solver that fails on purpose).
+    """
+    return _Run(scenario, observer or NullObserver(), solver).run()
 
 
 class _Run:
-    def __init__(self, scenario: Scenario, observer: Observer) -> None:
+    def __init__(self, scenario: Scenario, observer: Observer, solver: SolvesQP | None = None) -> None:
         self.sc = scenario
         self.obs = observer
         self.tau = scenario.timing.step_s
         self.mpc = ChdvMpc(scenario)
-        self.solver = QPSolver(scenario.solver.backend, scenario.solver.options_dict())
+        self.solver: SolvesQP = solver or QPSolver(scenario.solver.backend, scenario.solver.options_dict())
         lim, ctl = scenario.limits, scenario.controller
         self.a_lc = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
-        self.a_brake = -abs(lim.a_max_lane_change_mps2)
+        self.a_brake = -abs(lim.a_max_lane_change_mps2)  # comfortable fallback braking [m/s^2]
+        self.a_emergency = lim.d_max_mps2  # emergency braking [m/s^2]
         R, m = scenario.vehicle.buffer_radius_m, ctl.circle_margin_m
         self.pparams = PlannerParams(
             tau_s=self.tau, Np=scenario.timing.prediction_horizon, a_lat_max_mps2=lim.a_lat_max_mps2,
@@ -291,6 +300,7 @@ class _Run:
         self.events: list[Event] = []
         self.trace = Trace()
         self.tcav_a_prev = 0.0
+        self._y_target = 0.0
 
     # ---- helpers --------------------------------------------------------------------------------
     @property
@@ -364,27 +374,51 @@ class _Run:
         return ", ".join(r for r, (g, lim) in gaps.items() if g < lim)
 
     # ---- the fallback -------------------------------------------------------------------------------
+    def _score(self, pbs: dict[str, ChdvProblem], sols: dict[str, ChdvSolution]) -> float:
+        """Predicted clearance [m]: the worst margin of the near CHDVs' predicted states to their
+        TCAV rows (gap l1, circles) and to their hard same-lane/secondary rows (>= 0: all met)."""
+        return min(min(self.mpc.clearance(pbs[r], s.x_m), self.mpc.lane_clearance(pbs[r], s.x_m))
+                   for r, s in sols.items())
+
+    def _evaluate(self, name: str, chdvs: dict[str, _Chdv], plan: TcavPlan, aborting: bool,
+                  out: LaneChangeOutcome) -> _Option:
+        """Near QPs for one TCAV option: levels 0..1; if not solved, level 2 / fallback inputs for the score."""
+        pbs, sols = self._solve_near(chdvs, plan, 0, 1, out)
+        ok = all(s.level >= 0 for s in sols.values())
+        if not ok:
+            pbs, sols = self._solve_near(chdvs, plan, 2, 2, out)
+        return _Option(name, plan, aborting, sols, ok, self._score(pbs, sols))
+
     def _fallback(self, chdvs: dict[str, _Chdv], pose: Pose, path: CubicPath, aborting: bool,
                   abort_end: float | None, y_origin: float, nominal: _Option,
                   out: LaneChangeOutcome) -> _Option:
         """Choose the TCAV's action when a near QP has no solution with its hard rows.
 
-        Options, in order of preference: keep the path and hold speed; keep
-        the path and brake (``-a_max^L``); abort to the original lane centre
-        (if allowed) holding speed, braking, accelerating. The first option
-        whose near QPs are solvable with hard gap/circle rows (level <= 1)
-        wins. If none is, the option with the largest predicted clearance
-        (worst margin to the gap/circle rows over the horizon, from the
-        gap-softened level-2 solutions) wins, the nominal plan included.
+        Options, in order of preference: the nominal plan (with the near
+        CHDVs' gap-softened or fallback inputs); keep the path and hold
+        speed; keep the path and brake (``-a_max^L``); keep the path and
+        brake hard (``d_max``); abort to the original lane centre (only if
+        ``controller.abort_on_infeasible``) holding speed, braking, braking
+        hard, accelerating; and only while the TCAV has covered
+        less than ``ABORT_MAX_PROGRESS`` of the lateral distance: past that
+        point going back takes longer than going on, and the squeeze that
+        caused the failure keeps closing meanwhile. The first option whose near QPs solve
+        with their hard rows, or whose predicted clearance (:meth:`_score`)
+        is >= 0, wins; if none, the option with the largest predicted
+        clearance wins. Once aborting, only the abort options remain.
         """
         specs: list[tuple[str, bool, float]] = []
         if not aborting:
-            specs += [("hold", False, 0.0), ("brake", False, self.a_brake)]
-        if self.sc.controller.abort_on_infeasible or aborting:
+            specs += [("hold", False, 0.0), ("brake", False, self.a_brake),
+                      ("brake_hard", False, self.a_emergency)]
+        progress = abs(pose.y_m - y_origin) / max(abs(self._y_target - y_origin), 1e-9)
+        if aborting or (self.sc.controller.abort_on_infeasible and progress < ABORT_MAX_PROGRESS):
             specs += [("abort_hold", True, 0.0), ("abort_brake", True, self.a_brake),
-                      ("abort_accelerate", True, self.a_lc)]
+                      ("abort_brake_hard", True, self.a_emergency), ("abort_accelerate", True, self.a_lc)]
         if aborting:
-            specs = [s for s in specs if s[0] != "abort_hold"]
+            specs = [s for s in specs if s[0] != "abort_hold"]  # abort_hold is the nominal then
+        if nominal.score >= 0.0:
+            return nominal
         options = [nominal]
         for name, to_origin, a in specs:
             if to_origin:
@@ -392,12 +426,10 @@ class _Run:
                 plan = plan_lane_change(pose, y_origin, a, self.pparams, previous_end_x_m=prev)
             else:
                 plan = path_plan(pose, path, a, self.pparams)
-            pbs, sols = self._solve_near(chdvs, plan, 0, 1, out)
-            if all(s.level >= 0 for s in sols.values()):
-                return _Option(name, plan, to_origin, sols, True, 0.0)
-            pbs, sols = self._solve_near(chdvs, plan, 2, 2, out)
-            score = min(self.mpc.clearance(pbs[r], sols[r].x_m) for r in sols)
-            options.append(_Option(name, plan, to_origin, sols, False, score))
+            opt = self._evaluate(name, chdvs, plan, to_origin, out)
+            if opt.ok or opt.score >= 0.0:
+                return opt
+            options.append(opt)
         return max(options, key=lambda o: o.score)
 
     # ---- recording ------------------------------------------------------------------------------
@@ -458,6 +490,7 @@ class _Run:
         chdvs = {r: _Chdv(i.id, r, j, i.lane, i.profile, i.x_m, i.v_mps)
                  for r, i in place_chdvs(sc, j, pose.x_m, speeds, speed_ref).items()}
         y_target = lane_center_y_m(sc, lc.target_lane)
+        self._y_target = y_target
         y_origin = lane_center_y_m(sc, origin)
         phase = "waiting"
         wait_steps = 0
@@ -520,18 +553,19 @@ class _Run:
                                             (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
                                             (chdvs["PHDV1"].x, chdvs["PHDV1"].v),
                                             previous_end_x_m=path.end_x_m)
-                pbs, near = self._solve_near(chdvs, plan, 0, 1, out)
+                _, near = self._solve_near(chdvs, plan, 0, 1, out)
                 if any(s.level < 0 for s in near.values()):
-                    failed = ", ".join(r for r, s in near.items() if s.level < 0)
-                    self._event("solver_failure", "warn", f"near QP infeasible mid-manoeuvre ({failed})", j)
-                    _, near2 = self._solve_near(chdvs, plan, 2, 2, out)
-                    score = min(self.mpc.clearance(pbs[r], near2[r].x_m) for r in near2)
-                    nominal = _Option("nominal", plan, aborting, near2, False, score)
+                    failed = ", ".join(f"{r}: {s.attempts[-1][1].status.value}"
+                                       for r, s in near.items() if s.level < 0)
+                    self._event("solver_failure", "warn", f"near QP not solved mid-manoeuvre ({failed})", j)
+                    pbs2, near2 = self._solve_near(chdvs, plan, 2, 2, out)
+                    nominal = _Option("nominal", plan, aborting, near2, False, self._score(pbs2, near2))
                     cur_path = plan.path if plan.path is not None else path
                     choice = self._fallback(chdvs, pose, cur_path, aborting, abort_end, y_origin, nominal, out)
                     out.fallbacks += 1
-                    self._event("fallback", "warn" if choice.ok else "error",
-                                f"TCAV {choice.name} (hard rows {'hold' if choice.ok else 'violated'}, "
+                    safe = choice.ok or choice.score >= 0.0
+                    self._event("fallback", "warn" if safe else "error",
+                                f"TCAV {choice.name} (near QPs {'solved' if choice.ok else 'not solved'}, "
                                 f"predicted clearance {choice.score:.2f} m)", j, sc.cav.id)
                     plan, near = choice.plan, choice.near
                     tcav_status = f"fallback_{choice.name}"

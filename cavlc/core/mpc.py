@@ -24,9 +24,11 @@ one that must stay *ahead* (PHDVs):
   ``l1`` (near) or ``l2`` (far) and ``m`` the "not touch" margin;
 - velocity: :math:`s\,(v_k - v^{\rm ref}_k) \le \delta_k` (FHDV not faster
   than its reference, PHDV not slower);
-- inputs (eqs. 11, 17) from the cooperation profile, and for a near CHDV the
-  secondary-collision bound on its first input (eqs. 13-4, 14-4, see
-  :func:`secondary_collision_bounds`).
+- inputs (eqs. 11, 17) from the cooperation profile;
+- near CHDVs only, hard at every level: the secondary-collision rows (eqs.
+  13-4, 14-4 extended over the horizon, :meth:`ChdvMpc.secondary_collision_rows`)
+  and the same-lane rows between FHDV1 and PHDV1 (see
+  :meth:`ChdvMpc.near_problem`).
 
 Relaxation levels (every use of level >= 1 is counted by the loop):
 
@@ -52,7 +54,7 @@ from numpy.typing import NDArray
 
 from cavlc.config import CooperationProfile, Scenario
 from cavlc.core.dynamics import jerk_matrix, prediction_matrices
-from cavlc.core.qp import QP, QPResult, QPSolver, QPStatus
+from cavlc.core.qp import QP, QPResult, QPStatus, SolvesQP
 
 FloatArray = NDArray[np.float64]
 
@@ -115,6 +117,7 @@ class ChdvProblem:
     u_lo_mps2: FloatArray
     u_hi_mps2: FloatArray
     lane_bound_m: FloatArray | None = None  # same-lane rows s (x_k - c_k) <= 0, hard at every level
+    secondary_bound_m: FloatArray | None = None  # far-side rows -s (x_k - e_k) <= 0, hard at every level
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,6 +134,8 @@ class ChdvSolution:
 
 
 class ChdvMpc:
+    _REACH_TOL = 1e-4  # [m/s] inside the reachable speed, so the clipped row is not on the input bound
+
     """Condensed MPC for every CHDV of a scenario (same tau, Np, Nc, weights).
 
     Precomputes ``Mx``, ``Mu`` (eq. 8), ``C`` (eq. 12-2) and the input
@@ -155,8 +160,9 @@ class ChdvMpc:
         self.l1, self.l2 = scenario.safety.l1_m, scenario.safety.l2_m
         self.extra = c.tracking_extra_gap_m
         self.d_max, self.a_max = scenario.limits.d_max_mps2, scenario.limits.a_max_mps2
+        self.reachable_rows = c.reachable_velocity_rows
         self.k_t = self.tau * np.arange(1, self.Np + 1)
-        self._structures: dict[tuple[int, int, int, float, bool], tuple[FloatArray, FloatArray]] = {}
+        self._structures: dict[tuple[int, int, int, float, bool, bool], tuple[FloatArray, FloatArray]] = {}
 
     # ---- predictions -------------------------------------------------------------------------
     def predict(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -170,6 +176,25 @@ class ChdvMpc:
         cruise = x0[0] + x0[1] * self.k_t
         use_gap = (gap_x < cruise) if side == FOLLOWER else (gap_x > cruise)
         return np.where(use_gap, gap_x, cruise), np.where(use_gap, ref_v, x0[1])
+
+    def _reachable(self, side: int, x0: FloatArray, v_ref: FloatArray, profile: CooperationProfile
+                   ) -> FloatArray:
+        """The velocity-row bounds, clipped to what the profile's input range can reach.
+
+        A follower already faster than its reference cannot be slower than
+        ``v0 + d_max k tau`` at step k, a leader not faster than
+        ``v0 + a_max k tau``: with ``controller.reachable_velocity_rows`` the
+        hard velocity rows ask for the reachable speed closest to the
+        reference (full braking / acceleration until it is met) instead of
+        being infeasible from the current state alone.
+        """
+        if not self.reachable_rows:
+            return v_ref.copy()
+        if side == FOLLOWER:
+            out: FloatArray = np.maximum(v_ref, x0[1] + profile.d_max_mps2 * self.k_t + self._REACH_TOL)
+        else:
+            out = np.minimum(v_ref, x0[1] + profile.a_max_mps2 * self.k_t - self._REACH_TOL)
+        return out
 
     def near_problem(self, role: str, profile: CooperationProfile, x0: FloatArray,
                      tcav_x_m: FloatArray, tcav_v_mps: FloatArray, tcav_y_m: FloatArray, lane_y_m: float,
@@ -192,17 +217,37 @@ class ChdvMpc:
         xr, vr = self._tracking(s, x0, tcav_x_m - s * (end_gap + self.extra), tcav_v_mps)
         lo = np.full(self.Nc, profile.d_max_mps2)
         hi = np.full(self.Nc, profile.a_max_mps2)
+        secondary = None
         if far0 is not None:
             fp = far_profile or profile
-            b_lo, b_hi = secondary_collision_bounds(s, x0, far0, self.l2, self.tau, fp.d_max_mps2,
-                                                    fp.a_max_mps2)
-            lo[0] = max(lo[0], b_lo)
-            hi[0] = min(hi[0], b_hi)
+            secondary = self.secondary_collision_rows(s, far0, fp)
         lane_bound = None
         if other_near0 is not None:
             mid = 0.5 * (x0[0] + other_near0[0] + (x0[1] + other_near0[1]) * self.k_t)
             lane_bound = mid - s * 0.5 * (2.0 * self.radius + self.margin)
-        return ChdvProblem(role, s, profile, x0, pos_bound, tcav_v_mps.copy(), xr, vr, lo, hi, lane_bound)
+        vb = self._reachable(s, x0, tcav_v_mps, profile)
+        return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi, lane_bound, secondary)
+
+    def secondary_collision_rows(self, side: int, far0: FloatArray, far_profile: CooperationProfile
+                                 ) -> FloatArray:
+        r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows.
+
+        The far CHDV's best response is to brake at its ``d_max`` (FHDV2,
+        behind) or accelerate at its ``a_max`` (PHDV2, ahead); the near CHDV
+        must keep ``l2`` from that trajectory :math:`\hat x^b_k`:
+        FHDV1 :math:`x_k \ge \hat x^b_k + l_2`, PHDV1
+        :math:`x_k \le \hat x^b_k - l_2`. At ``k = 1`` this is exactly the
+        paper's input bound (:func:`secondary_collision_bounds`); the later
+        rows stop the near CHDV from braking (or accelerating) into a far
+        one that closes faster than one step can show. Returns ``e_k``.
+        """
+        u = far_profile.d_max_mps2 if side == FOLLOWER else far_profile.a_max_mps2
+        t = self.k_t
+        if u < 0.0 and far0[1] > 0.0:
+            t = np.minimum(t, far0[1] / -u)  # the braking far CHDV stops, it does not reverse
+        x_best = far0[0] + far0[1] * t + 0.5 * u * t * t
+        out: FloatArray = x_best + side * self.l2
+        return out
 
     def far_problem(self, role: str, profile: CooperationProfile, x0: FloatArray,
                     near_x_m: FloatArray, near_v_mps: FloatArray) -> ChdvProblem:
@@ -213,7 +258,8 @@ class ChdvMpc:
         xr, vr = self._tracking(s, x0, near_x_m - s * (req + self.extra), near_v_mps)
         lo = np.full(self.Nc, profile.d_max_mps2)
         hi = np.full(self.Nc, profile.a_max_mps2)
-        return ChdvProblem(role, s, profile, x0, pos_bound, near_v_mps.copy(), xr, vr, lo, hi)
+        vb = self._reachable(s, x0, near_v_mps, profile)
+        return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi)
 
     # ---- cast to a QP --------------------------------------------------------------------------
     def _n_velocity_slacks(self, profile: CooperationProfile, level: int) -> int:
@@ -221,19 +267,21 @@ class ChdvMpc:
             return self.Np
         return self.Nc if profile.velocity == "soft" else 0
 
-    def _structure(self, side: int, nv: int, npos: int, w_v: float, lane: bool
+    def _structure(self, side: int, nv: int, npos: int, w_v: float, lane: bool, sec: bool
                    ) -> tuple[FloatArray, FloatArray]:
-        key = (side, nv, npos, w_v, lane)
+        key = (side, nv, npos, w_v, lane, sec)
         cached = self._structures.get(key)
         if cached is not None:
             return cached
         Np, Nc = self.Np, self.Nc
         n = Nc + nv + npos
-        G = np.zeros(((3 if lane else 2) * Np, n))
+        G = np.zeros(((2 + int(lane) + int(sec)) * Np, n))
         G[:Np, :Nc] = side * self.Sx
         G[Np : 2 * Np, :Nc] = side * self.Sv
         if lane:
-            G[2 * Np :, :Nc] = side * self.Sx
+            G[2 * Np : 3 * Np, :Nc] = side * self.Sx
+        if sec:
+            G[(2 + int(lane)) * Np :, :Nc] = -side * self.Sx
         if nv:
             G[Np : Np + nv, Nc : Nc + nv] = -np.eye(nv)
         if npos:
@@ -252,20 +300,23 @@ class ChdvMpc:
         nv = self._n_velocity_slacks(pb.profile, level)
         npos = self.Np if level >= 2 else 0
         lane = pb.lane_bound_m is not None
-        G, P = self._structure(pb.side, nv, npos, pb.profile.slack_weight, lane)
+        sec = pb.secondary_bound_m is not None
+        G, P = self._structure(pb.side, nv, npos, pb.profile.slack_weight, lane, sec)
         px, pv = self.MxX @ pb.x0, self.MxV @ pb.x0
         q = np.zeros(G.shape[1])
         q[: self.Nc] = 2.0 * self.Q * (self.Sx.T @ (px - pb.x_track_m) + self.Sv.T @ (pv - pb.v_track_mps))
         parts = [pb.side * (pb.pos_bound_m - px), pb.side * (pb.vel_bound_mps - pv)]
         if pb.lane_bound_m is not None:
             parts.append(pb.side * (pb.lane_bound_m - px))
+        if pb.secondary_bound_m is not None:
+            parts.append(-pb.side * (pb.secondary_bound_m - px))
         h = np.concatenate(parts)
         lo, hi = pb.u_lo_mps2, pb.u_hi_mps2
         if level >= 2:
             lo = np.minimum(lo, hi)
         lb = np.concatenate([lo, np.zeros(nv + npos)])
         ub = np.concatenate([hi, np.full(nv + npos, np.inf)])
-        key = ("chdv", id(self), pb.side, nv, npos, pb.profile.slack_weight, lane)
+        key = ("chdv", id(self), pb.side, nv, npos, pb.profile.slack_weight, lane, sec)
         return QP(P=P, q=q, G=G, h=h, lb=lb, ub=ub, structure_key=key), nv, npos
 
     # ---- solve ---------------------------------------------------------------------------------
@@ -274,12 +325,15 @@ class ChdvMpc:
         return float(np.min(-pb.side * (x_m - pb.pos_bound_m)))
 
     def lane_clearance(self, pb: ChdvProblem, x_m: FloatArray) -> float:
-        """Worst predicted margin to the same-lane rows [m] (inf if none)."""
-        if pb.lane_bound_m is None:
-            return math.inf
-        return float(np.min(-pb.side * (x_m - pb.lane_bound_m)))
+        """Worst predicted margin to the hard same-lane and secondary-collision rows [m] (inf if none)."""
+        worst = math.inf
+        if pb.lane_bound_m is not None:
+            worst = min(worst, float(np.min(-pb.side * (x_m - pb.lane_bound_m))))
+        if pb.secondary_bound_m is not None:
+            worst = min(worst, float(np.min(pb.side * (x_m - pb.secondary_bound_m))))
+        return worst
 
-    def solve(self, pb: ChdvProblem, solver: QPSolver, first_level: int = 0, last_level: int = 2,
+    def solve(self, pb: ChdvProblem, solver: SolvesQP, first_level: int = 0, last_level: int = 2,
               fallback: bool = True) -> ChdvSolution:
         """Try levels ``first_level..last_level``; if none solves and ``fallback``, the
         clearance fallback input (level 3); else a solution with ``level = -1`` and NaN inputs."""

@@ -28,7 +28,7 @@ import math
 import time
 from collections.abc import Hashable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -253,6 +253,12 @@ class NativePiqp:
                 self._solvers[key] = (solver, (n, m))
         self._current = solver
         return solver.solve()
+
+
+class SolvesQP(Protocol):
+    """Anything with ``solve(qp) -> QPResult`` (the loop accepts one, e.g. a test double)."""
+
+    def solve(self, qp: QP) -> QPResult: ...
 
 
 class QPSolver:

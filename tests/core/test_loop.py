@@ -6,12 +6,14 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from core_helpers import lane_change, scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavlc.config import CavStart, Controller, Headway, Scenario, Traffic
+from cavlc.config import CavStart, Controller, CooperationProfile, Headway, Scenario, Traffic, builtin_profiles
 from cavlc.core.loop import TRACE_COLUMNS, Event, StepRecord, run_scenario
+from cavlc.core.qp import QP, QPResult, QPSolver, QPStatus
 from cavlc.core.safety import check_trace
 
 KINDS = {
@@ -132,25 +134,102 @@ def test_observer_sees_every_step_and_event() -> None:
     assert check_trace(res.trace_columns(), sc).ok
 
 
-def test_qp_failure_mid_manoeuvre_is_an_event_with_a_fallback() -> None:
-    # PHDV1 inactive and slower than the accelerating TCAV: its QP becomes infeasible mid-manoeuvre
-    found = False
-    for seed in range(40):
-        sc = scenario(
-            1,
-            ("inactive", "inactive", "inactive", "inactive"),
-            seed=seed,
-            speed_std_mps=3.0,
-            controller=Controller(tcav_accel_mps2=3.024),
-        )
-        res, _, report = run_checked(sc)
-        assert report.of_kind("overlap") == (), report.summary()
-        if any(e.kind == "fallback" and e.vehicle == "TCAV" for e in res.events):
-            found = True
-            assert res.outcomes[0].fallbacks > 0
-            assert res.outcomes[0].status in ("completed", "aborted", "failed")
-    if not found:  # the fallback path is exercised by the property test otherwise
-        return
+class FailingSolver:
+    """PIQP, except that while ``armed`` every QP 'fails' with ``status`` (a test double)."""
+
+    def __init__(self, status: QPStatus) -> None:
+        self.inner = QPSolver("piqp")
+        self.status = status
+        self.armed = False
+        self.failed = 0
+
+    def solve(self, qp: QP) -> QPResult:
+        if self.armed:
+            self.failed += 1
+            return QPResult(None, self.status, 0, 0.0)
+        return self.inner.solve(qp)
+
+
+class ArmAfterStart:
+    """Observer that makes the solver fail for ``n`` steps once the lane change has started."""
+
+    def __init__(self, solver: FailingSolver, n: int) -> None:
+        self.solver, self.n, self.left = solver, n, -1
+
+    def on_event(self, event: Event) -> None:
+        if event.kind == "lane_change_started":
+            self.solver.armed, self.left = True, self.n
+
+    def on_step(self, record: StepRecord) -> None:
+        if self.left > 0:
+            self.left -= 1
+            if self.left == 0:
+                self.solver.armed = False
+
+
+@pytest.mark.parametrize("status", [QPStatus.INFEASIBLE, QPStatus.MAX_ITER, QPStatus.NUMERICAL])
+@pytest.mark.parametrize("abort", [True, False])
+def test_qp_failure_mid_manoeuvre_is_an_event_with_a_safe_fallback(status: QPStatus, abort: bool) -> None:
+    sc = scenario(1, "active", seed=0, controller=Controller(abort_on_infeasible=abort))
+    solver = FailingSolver(status)
+    res = run_scenario(sc, ArmAfterStart(solver, 3), solver=solver)
+    assert solver.failed > 0
+    out = res.outcomes[0]
+    assert out.status in ("completed", "aborted")
+    assert out.fallbacks >= 3 and out.qp_failed >= solver.failed
+    kinds = [e.kind for e in res.events]
+    assert "solver_failure" in kinds and "fallback" in kinds
+    tcav_fallbacks = [e for e in res.events if e.kind == "fallback" and e.vehicle == "TCAV"]
+    assert len(tcav_fallbacks) == 2  # armed during step 0 (after its near QPs), then steps 1 and 2
+    if not abort:
+        assert all("abort" not in e.message for e in tcav_fallbacks)
+    report = check_trace(res.trace_columns(), sc)
+    assert report.ok, report.summary()
+
+
+def squeeze(f_pos: float, p_pos: float, abort: bool = True) -> Scenario:
+    """Adversarial drivers (not in the paper): FHDV1 can only accelerate (>= 2 m/s^2), PHDV1 only
+    brake (<= -3 m/s^2), so a lane change that starts feasibly becomes infeasible mid-manoeuvre."""
+    profs = (*builtin_profiles(), CooperationProfile("brakes", "soft", -5.08, -3.0),
+             CooperationProfile("pushes", "soft", 2.0, 5.08))
+    over = {"FHDV1": {"position_m": f_pos, "speed_mps": 30.0}, "PHDV1": {"position_m": p_pos, "speed_mps": 30.0},
+            "FHDV2": {"position_m": f_pos - 20, "speed_mps": 30.0},
+            "PHDV2": {"position_m": p_pos + 20, "speed_mps": 30.0}}
+    lc = lane_change(0, 1, ["active", "pushes", "brakes", "active"], **over)
+    return Scenario(name="squeeze", lane_changes=(lc, lane_change(1, 2)), cav=CavStart(speed_mps=30.0),
+                    cooperation=profs, controller=Controller(abort_on_infeasible=abort))
+
+
+def test_squeezed_tcav_aborts_back_to_its_lane_centre() -> None:
+    sc = squeeze(-9.0, 13.0)
+    res, cols, report = run_checked(sc)
+    assert report.ok, report.summary()
+    out = res.outcomes[0]
+    assert out.status == "aborted" and out.became_feasible and out.fallbacks > 0
+    assert res.outcomes[1].status == "not_attempted"
+    assert math.isclose(cols["y"][cols["role"] == "TCAV"][-1], 0.0, abs_tol=1e-9)
+    assert any(e.kind == "aborted" for e in res.events)
+    assert any(e.kind == "solver_failure" for e in res.events)
+    statuses = set(cols["status"][cols["role"] == "TCAV"])
+    assert any(s.startswith("fallback_abort") for s in statuses)
+
+
+def test_squeeze_without_abort_brakes_instead() -> None:
+    res, cols, report = run_checked(squeeze(-9.0, 13.0, abort=False))
+    assert res.outcomes[0].status in ("completed", "failed")
+    statuses = set(cols["status"][cols["role"] == "TCAV"])
+    assert not any("abort" in s for s in statuses)
+    assert any(s.startswith("fallback_brake") for s in statuses)
+    assert report.of_kind("overlap") == (), report.summary()
+
+
+def test_adversarial_squeeze_never_overlaps_and_reports_contact() -> None:
+    # a PHDV1 that keeps braking at >= 3 m/s^2: buffer contact may happen and is reported, overlap never
+    res, _, report = run_checked(squeeze(-12.0, 13.0))
+    assert report.of_kind("overlap") == ()
+    assert res.outcomes[0].fallbacks > 0
+    for v in report.violations:
+        assert v.kind in ("buffer_contact", "gap_l1") and v.value > 4.0
 
 
 @settings(max_examples=25, deadline=None)

@@ -39,7 +39,7 @@ def test_inactive_velocity_violations_stay_within_the_slack(gap: float, dv: floa
     U, delta = r.x[: MPC.Nc], r.x[MPC.Nc :]
     assert np.all(delta >= -1e-8)
     _, v = MPC.predict(x0, U)
-    violation = s * (v - vT)  # FHDV faster / PHDV slower than the TCAV
+    violation = s * (v - pb.vel_bound_mps)  # FHDV faster / PHDV slower than its (reachable) reference
     assert np.all(violation[: MPC.Nc] <= delta + 1e-6)
     assert violation[-1] <= 1e-6
     assert np.all(prof.d_max_mps2 - 1e-8 <= U) and np.all(prof.a_max_mps2 + 1e-8 >= U)
