@@ -1,0 +1,171 @@
+"""What a run reports: the per-lane-change summary, as a table or as JSON,
+and the trace metadata the independent safety check needs.
+
+Pure formatting of :class:`cavlc.core.loop.RunResult`; no files, no CLI.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from cavlc import config
+from cavlc.config import ROLES
+from cavlc.core.loop import RunResult
+from cavlc.core.safety import SafetyReport
+
+#: Trace metadata keys (SI) -> how to read them from / put them into a scenario.
+TRACE_META_FIELDS = ("vehicle_length_m", "vehicle_width_m", "buffer_radius_m", "lane_width_m", "l1_m", "l2_m", "step_s")
+
+
+def trace_metadata(scenario: config.Scenario) -> dict[str, Any]:
+    """Geometry and gaps of ``scenario``: enough to check its trace alone."""
+    from cavlc import __version__
+
+    return {
+        "scenario": scenario.name,
+        "cavlc_version": __version__,
+        "vehicle_length_m": scenario.vehicle.length_m,
+        "vehicle_width_m": scenario.vehicle.width_m,
+        "buffer_radius_m": scenario.vehicle.buffer_radius_m,
+        "lane_width_m": scenario.road.lane_width_m,
+        "l1_m": scenario.safety.l1_m,
+        "l2_m": scenario.safety.l2_m,
+        "step_s": scenario.timing.step_s,
+    }
+
+
+def scenario_from_metadata(meta: dict[str, Any]) -> config.Scenario:
+    """A scenario holding just the geometry and gaps recorded in a trace."""
+    missing = [k for k in TRACE_META_FIELDS if not isinstance(meta.get(k), int | float)]
+    if missing:
+        raise KeyError(", ".join(missing))
+    return config.Scenario(
+        name=str(meta.get("scenario", "trace")),
+        lane_changes=(),
+        road=config.Road(lane_width_m=float(meta["lane_width_m"])),
+        timing=config.Timing(step_s=float(meta["step_s"])),
+        vehicle=config.VehicleGeometry(
+            length_m=float(meta["vehicle_length_m"]),
+            width_m=float(meta["vehicle_width_m"]),
+            buffer_radius_m=float(meta["buffer_radius_m"]),
+        ),
+        safety=config.Safety(l1_m=float(meta["l1_m"]), l2_m=float(meta["l2_m"])),
+    )
+
+
+def _num(value: float) -> float | None:
+    """JSON has no NaN: a missing number is null."""
+    return None if math.isnan(value) else float(value)
+
+
+def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyReport) -> dict[str, Any]:
+    """The run's summary as JSON-ready data (SI units, keys name the unit)."""
+    lanes = []
+    origins = [scenario.cav.lane, *(lc.target_lane for lc in scenario.lane_changes)]
+    for o in result.outcomes:
+        lanes.append(
+            {
+                "index": o.index,
+                "from_lane": origins[o.index],
+                "target_lane": o.target_lane,
+                "status": o.status,
+                "reason": o.reason,
+                "feasible_first_try": o.feasible_first_try,
+                "became_feasible": o.became_feasible,
+                "waited_s": _num(o.waited_s),
+                "duration_s": _num(o.duration_s),
+                "min_center_distance_m": {
+                    r: _num(o.min_center_distance_m[r]) for r in ROLES if r in o.min_center_distance_m
+                },
+                "max_abs_jerk_mps3": _num(o.max_abs_jerk_mps3),
+                "tcav_max_abs_jerk_mps3": _num(o.tcav_max_abs_jerk_mps3),
+                "qp_solved": o.qp_solved,
+                "qp_failed": o.qp_failed,
+                "relaxations": o.relaxations,
+                "fallbacks": o.fallbacks,
+            }
+        )
+    return {
+        "scenario": result.scenario_name,
+        "completed": result.completed,
+        "steps": result.steps,
+        "end_t_s": result.end_t_s,
+        "lane_changes": lanes,
+        "events": [
+            {
+                "kind": e.kind,
+                "level": e.level,
+                "step": e.step,
+                "t_s": e.t,
+                "lane_change": e.lane_change,
+                "vehicle": e.vehicle,
+                "message": e.message,
+            }
+            for e in result.events
+        ],
+        "safety": {
+            "ok": safety.ok,
+            "summary": safety.summary(),
+            "violations": [
+                {
+                    "kind": v.kind,
+                    "step": v.step,
+                    "t_s": v.t,
+                    "vehicles": list(v.vehicles),
+                    "value_m": v.value,
+                    "limit_m": v.limit,
+                }
+                for v in safety.violations
+            ],
+        },
+    }
+
+
+def _cell(value: Any, digits: int = 2) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """A plain-text table, one row per lane change, then the safety verdict."""
+    headers = [
+        "#",
+        "lanes",
+        "outcome",
+        "waited [s]",
+        "duration [s]",
+        "first try",
+        *(f"min d {r} [m]" for r in ROLES),
+        "max |jerk| [m/s^3]",
+        "QPs solved",
+        "QPs failed",
+    ]
+    rows = []
+    for lc in summary["lane_changes"]:
+        rows.append(
+            [
+                str(lc["index"]),
+                f"{lc['from_lane']}->{lc['target_lane']}",
+                lc["status"] + (f" ({lc['reason']})" if lc["reason"] else ""),
+                _cell(lc["waited_s"]),
+                _cell(lc["duration_s"]),
+                _cell(lc["feasible_first_try"]),
+                *(_cell(lc["min_center_distance_m"].get(r)) for r in ROLES),
+                _cell(lc["max_abs_jerk_mps3"]),
+                str(lc["qp_solved"]),
+                str(lc["qp_failed"]),
+            ]
+        )
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)]
+    lines = [f"scenario {summary['scenario']}: {summary['steps']} steps, {summary['end_t_s']:.2f} s simulated"]
+    lines.append("  ".join(h.rjust(w) for h, w in zip(headers, widths, strict=True)))
+    lines.extend("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows)
+    safety = summary["safety"]
+    lines.append(f"safety check: {'ok' if safety['ok'] else 'VIOLATIONS'}: {safety['summary']}")
+    return "\n".join(lines)
