@@ -53,6 +53,7 @@ from cavlc.core.planner import (
     TcavPlan,
     advance,
     hold_lane,
+    lane_change_acceleration,
     path_plan,
     plan_lane_change,
 )
@@ -286,7 +287,8 @@ class _Run:
         self.mpc = ChdvMpc(scenario)
         self.solver: SolvesQP = solver or QPSolver(scenario.solver.backend, scenario.solver.options_dict())
         lim, ctl = scenario.limits, scenario.controller
-        self.a_lc = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
+        self.a_cap = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
+        self.a_lc = self.a_cap  # this lane change's TCAV acceleration, set when it is planned
         self.a_brake = -abs(lim.a_max_lane_change_mps2)  # comfortable fallback braking [m/s^2]
         self.a_emergency = lim.d_max_mps2  # emergency braking [m/s^2]
         R, m = scenario.vehicle.buffer_radius_m, ctl.circle_margin_m
@@ -506,6 +508,9 @@ class _Run:
                 min_dist[r] = min(min_dist[r], math.hypot(c.x - pose.x_m, lane_center_y_m(sc, c.lane) - pose.y_m))
             tcav_status = phase
             if phase == "waiting":
+                if sc.controller.tcav_accel_mps2 is None:  # eq. 3, capped by a_max^L
+                    self.a_lc = lane_change_acceleration(pose.v_mps, y_target - pose.y_m,
+                                                         sc.limits.a_lat_max_mps2, self.tau, self.a_cap)
                 plan = plan_lane_change(pose, y_target, self.a_lc, self.pparams,
                                         (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
                                         (chdvs["PHDV1"].x, chdvs["PHDV1"].v))

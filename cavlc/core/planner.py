@@ -82,6 +82,20 @@ def rollover_free_length(speed_mps: float, y_e_m: float, a_lat_mps2: float) -> f
     return speed_mps * math.sqrt(6.0 * abs(y_e_m) / a_lat_mps2)
 
 
+def lane_change_acceleration(speed_mps: float, y_e_m: float, a_lat_mps2: float, tau_s: float,
+                             a_cap_mps2: float) -> float:
+    """Eq. 3 capped: ``min(2 (x_f - u tau) / tau^2, a_max^L)`` with ``x_f`` of eq. 2 [m/s^2].
+
+    Eq. 3 asks for the acceleration that covers the rollover-free length in
+    one step, thousands of m/s^2 at highway speeds: the cap ``a_max^L``
+    always binds unless the TCAV is nearly standing. Evaluated once, when a
+    lane change starts (re-evaluating it as ``y_e`` shrinks would turn it
+    into hard braking near the end).
+    """
+    x_f = rollover_free_length(speed_mps, y_e_m, a_lat_mps2)
+    return min(2.0 * (x_f - speed_mps * tau_s) / tau_s**2, a_cap_mps2)
+
+
 def distance_travelled(v0_mps: float, a_mps2: float, t_s: FloatArray | float) -> FloatArray:
     """Distance [m] after ``t_s`` at constant acceleration, the speed never going below 0."""
     t = np.asarray(t_s, dtype=np.float64)
