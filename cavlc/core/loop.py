@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
@@ -97,6 +97,8 @@ TRACE_COLUMNS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class Event:
+    """Something worth telling at one step (``lane_change = -1``: not tied to one)."""
+
     kind: EventKind
     step: int
     t: float  # [s]
@@ -104,6 +106,9 @@ class Event:
     message: str
     lane_change: int = -1
     vehicle: str = ""
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -178,6 +183,10 @@ class LaneChangeOutcome:
     qp_failed: int = 0
     relaxations: int = 0  # applied CHDV solutions above level 0
     fallbacks: int = 0  # TCAV fallbacks + CHDV clearance-fallback inputs
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain values (NaN where a time does not apply), for JSON or tables."""
+        return asdict(self)
 
 
 class Trace:
@@ -466,19 +475,21 @@ class _Run:
         outcomes: list[LaneChangeOutcome] = []
         origin = lane0
         stopped = False
+        last = 0
         for j, lc in enumerate(self.sc.lane_changes):
             out = LaneChangeOutcome(index=j, target_lane=lc.target_lane)
             outcomes.append(out)
             if stopped:
                 out.reason = "an earlier lane change did not complete"
                 continue
+            last = j
             pose = self._lane_change(j, origin, pose, speeds, out)
             if out.status != "completed":
                 stopped = True
             else:
                 origin = lc.target_lane
         # the TCAV's final state
-        final = VehicleRow(self.step, self.t, self.sc.cav.id, "TCAV", len(self.sc.lane_changes) - 1, origin,
+        final = VehicleRow(self.step, self.t, self.sc.cav.id, "TCAV", last, origin,
                            "final", pose.x_m, pose.y_m, pose.v_mps, 0.0, 0.0, pose.heading_rad, 0.0, "final")
         self.trace.append(final)
         return RunResult(self.sc.name, tuple(outcomes), tuple(self.events), self.trace, self.step, self.t,

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -55,6 +55,9 @@ class SafetyReport:
     @property
     def ok(self) -> bool:
         return not self.violations
+
+    def as_dicts(self) -> list[dict[str, object]]:
+        return [asdict(v) for v in self.violations]
 
     def of_kind(self, kind: str) -> tuple[Violation, ...]:
         return tuple(v for v in self.violations if v.kind == kind)
@@ -105,10 +108,10 @@ def check_trace(columns: Mapping[str, Any], scenario: Scenario) -> SafetyReport:
                 if vid[i] == vid[j]:
                     continue
                 pairs += 1
-                dx, dy = abs(x[i] - x[j]), abs(y[i] - y[j])
+                dx, dy = float(abs(x[i] - x[j])), float(abs(y[i] - y[j]))
                 names = (str(vid[i]), str(vid[j]))
                 if dx < hx[i] + hx[j] - TOL_M and dy < hy[i] + hy[j] - TOL_M:
-                    out.append(Violation("overlap", k, tk, names, math.hypot(dx, dy), hx[i] + hx[j]))
+                    out.append(Violation("overlap", k, tk, names, math.hypot(dx, dy), float(hx[i] + hx[j])))
                 same_lane = dy < _SAME_LANE_M
                 controlled = False
                 if ti is not None and (i == ti or j == ti):
@@ -117,7 +120,7 @@ def check_trace(columns: Mapping[str, Any], scenario: Scenario) -> SafetyReport:
                 if same_lane or controlled:
                     d = math.hypot(dx, dy)
                     if d <= 2.0 * R + TOL_M:
-                        out.append(Violation("buffer_contact", k, tk, names, d, 2.0 * R))
+                        out.append(Violation("buffer_contact", k, tk, names, float(d), 2.0 * R))
         if ti is not None and phase[ti] in ("changing", "aborting"):
             xs = {str(role[i]): x[i] for i in idx if role[i] != "TCAV" and lc[i] == lc[ti]}
             ids = {str(role[i]): str(vid[i]) for i in idx if role[i] != "TCAV" and lc[i] == lc[ti]}
@@ -133,5 +136,5 @@ def check_trace(columns: Mapping[str, Any], scenario: Scenario) -> SafetyReport:
                 if gap < limit - TOL_M:
                     nb = me if back is None else ids[back]
                     nf = me if front is None else ids[front]
-                    out.append(Violation(kind, k, tk, (nb, nf), gap, limit))
+                    out.append(Violation(kind, k, tk, (nb, nf), gap, float(limit)))
     return SafetyReport(tuple(out), len(uniq), pairs)

@@ -104,6 +104,7 @@ def test_same_seed_same_result_bit_for_bit() -> None:
     sc = scenario(2, ("inactive", "active", "inactive", "active"), seed=11, speed_std_mps=3.0)
     a, b = run_scenario(sc), run_scenario(sc)
     ca, cb = a.trace_columns(), b.trace_columns()
+    assert check_trace(ca, sc).of_kind("overlap") == ()
     assert list(ca) == list(TRACE_COLUMNS)
     for k in TRACE_COLUMNS:
         assert ca[k].tobytes() == cb[k].tobytes() if ca[k].dtype != object else list(ca[k]) == list(cb[k])
