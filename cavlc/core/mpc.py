@@ -134,14 +134,14 @@ class ChdvSolution:
 
 
 class ChdvMpc:
-    _REACH_TOL = 1e-4  # [m/s] inside the reachable speed, so the clipped row is not on the input bound
-
     """Condensed MPC for every CHDV of a scenario (same tau, Np, Nc, weights).
 
     Precomputes ``Mx``, ``Mu`` (eq. 8), ``C`` (eq. 12-2) and the input
     Hessian once; caches the constraint matrix and Hessian of each QP
     structure.
     """
+
+    _REACH_TOL = 1e-4  # [m/s] a clipped velocity row is this much looser than full braking needs
 
     def __init__(self, scenario: Scenario) -> None:
         t, w, c = scenario.timing, scenario.weights, scenario.controller

@@ -103,11 +103,13 @@ def constraint_residual(qp: QP, x: FloatArray) -> float:
     return worst
 
 
-def validate(qp: QP) -> str | None:
+def validate(qp: QP, matrices: bool = True) -> str | None:
     """What is wrong with the shapes or values of ``qp`` (``None`` if nothing).
 
     Checked before any backend sees the problem: PIQP crashes the process on
     inconsistent shapes, and its ``update()`` only prints errors.
+    ``matrices=False`` skips the finiteness of ``P`` and ``G`` (already
+    checked for a cached structure).
     """
     n = qp.q.shape[0] if qp.q.ndim == 1 else -1
     if n < 1 or qp.P.shape != (n, n):
@@ -120,9 +122,10 @@ def validate(qp: QP) -> str | None:
     for name, b in (("lb", qp.lb), ("ub", qp.ub)):
         if b is not None and b.shape != (n,):
             return f"{name} must be ({n},), got {b.shape}"
-    if not (np.all(np.isfinite(qp.P)) and np.all(np.isfinite(qp.q))):
+    if not np.isfinite(qp.q).all() or (matrices and not np.isfinite(qp.P).all()):
         return "P and q must be finite"
-    if qp.G is not None and qp.h is not None and not (np.all(np.isfinite(qp.G)) and not np.any(np.isnan(qp.h))):
+    if qp.G is not None and qp.h is not None and (np.isnan(qp.h).any()
+                                                   or (matrices and not np.isfinite(qp.G).all())):
         return "G must be finite and h not NaN"
     for name, b in (("lb", qp.lb), ("ub", qp.ub)):
         if b is not None and np.any(np.isnan(b)):
@@ -219,7 +222,8 @@ class NativePiqp:
         return solver
 
     def solve(self, qp: QP) -> QPResult:
-        problem_error = validate(qp)
+        known = qp.structure_key is not None and qp.structure_key in self._solvers
+        problem_error = validate(qp, matrices=not known)
         if problem_error is not None:
             return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
         if _bounds_conflict(qp, self.tolerance):

@@ -7,11 +7,21 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import qpsolvers
 from core_helpers import lane_change, scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavlc.config import CavStart, Controller, CooperationProfile, Headway, Scenario, Traffic, builtin_profiles
+from cavlc.config import (
+    CavStart,
+    Controller,
+    CooperationProfile,
+    Headway,
+    Scenario,
+    SolverConfig,
+    Traffic,
+    builtin_profiles,
+)
 from cavlc.core.loop import TRACE_COLUMNS, Event, StepRecord, run_scenario
 from cavlc.core.qp import QP, QPResult, QPSolver, QPStatus
 from cavlc.core.safety import check_trace
@@ -276,3 +286,15 @@ def test_every_run_ends_with_an_outcome_and_a_safety_report(
             if np.any(touching):
                 assert report.of_kind("buffer_contact"), "contact not reported"
     assert len(cols["step"]) == len(res.trace)
+
+
+@pytest.mark.parametrize("backend", sorted(set(qpsolvers.available_solvers) - {"piqp"}))
+def test_other_backends_run_the_same_loop(backend: str) -> None:
+    base = scenario(2, "active", seed=4)
+    other = replace(base, solver=SolverConfig(backend=backend))
+    a, b = run_scenario(base), run_scenario(other)
+    assert [o.status for o in a.outcomes] == [o.status for o in b.outcomes]
+    assert check_trace(b.trace_columns(), other).ok
+    xa, xb = a.trace_columns()["x"], b.trace_columns()["x"]
+    if xa.shape == xb.shape:
+        np.testing.assert_allclose(xa, xb, atol=1e-3)
