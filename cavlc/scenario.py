@@ -245,7 +245,7 @@ class _Converter:
                 )
                 broken = True
         backend = raw.get("backend", config.SolverConfig.backend)
-        if backend not in options_by_backend:
+        if not isinstance(backend, str) or backend not in options_by_backend:
             hint = did_you_mean(backend, tuple(options_by_backend)) if isinstance(backend, str) else ""
             raise self.fail(
                 (*path, "backend"), "one of " + ", ".join(map(repr, options_by_backend)), _show(backend), hint=hint
@@ -426,14 +426,22 @@ class _Converter:
                 n = spec["num"]
                 if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                     raise self.fail((*path, "num"), "an integer >= 1", _show(n))
-                return tuple(lo + (hi - lo) * i / (n - 1) for i in range(n)) if n > 1 else (lo,)
-            step = number(spec["step"], (*path, "step"))
-            if step <= 0 or hi < lo:
-                raise self.fail(path, "from <= to and a positive step", f"from {lo}, to {hi}, step {step}")
-            count = math.floor((hi - lo) / step + 1e-9) + 1
-            if count > 10_000:
-                raise self.fail(path, "at most 10000 values", f"{count}")
-            return tuple(lo + i * step for i in range(count))
+                if n > 10_000:
+                    raise self.fail((*path, "num"), "at most 10000 values", f"{n}")
+                values = tuple(lo + (hi - lo) * i / (n - 1) for i in range(n)) if n > 1 else (lo,)
+            else:
+                step = number(spec["step"], (*path, "step"))
+                if step <= 0 or hi < lo:
+                    raise self.fail(path, "from <= to and a positive step", f"from {lo}, to {hi}, step {step}")
+                count = math.floor((hi - lo) / step + 1e-9) + 1
+                if count > 10_000:
+                    raise self.fail(path, "at most 10000 values", f"{count}")
+                values = tuple(lo + i * step for i in range(count))
+            if info.type is int and any(v != int(v) for v in values):
+                raise self.fail(
+                    path, f"a range of integers for the integer field {name}", ", ".join(f"{v:g}" for v in values)
+                )
+            return values
         raise self.fail(path, "a list, or {from, to, step}, or {from, to, num}", type_name(spec))
 
     def _variants(self, raw: Any, path: Path_) -> tuple[config.Variant, ...]:
@@ -639,6 +647,14 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
         )
     if s.controller.tcav_accel_mps2 is not None and not s.controller.tcav_accel_mps2 > 0:
         bad(("controller", "tcav_accel"), "a positive acceleration or null", f"{s.controller.tcav_accel_mps2:g}")
+    ctl = s.controller
+    for key, value, unit in (
+        ("circle_margin", ctl.circle_margin_m, " m"),
+        ("tracking_extra_gap", ctl.tracking_extra_gap_m, " m"),
+        ("gap_slack_weight", ctl.gap_slack_weight, ""),
+    ):
+        if value < 0:
+            bad(("controller", key), "a value >= 0", f"{value:g}{unit}")
     _check_vehicles(s, bad)
     if s.sweep is not None:
         _check_sweep(s, source, bad)
