@@ -1,0 +1,4 @@
+# expect: 1:1 -
+# name: nothing here
+# lane_changes:
+#   - target_lane: 1

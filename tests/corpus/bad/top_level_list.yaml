@@ -1,0 +1,3 @@
+# expect: 2:1 -
+- target_lane: 1
+- target_lane: 2
