@@ -70,8 +70,16 @@ COMPLETION_HEADING_TOL_RAD = 0.01
 #: Share of the lateral distance after which the TCAV no longer aborts (point of no return).
 ABORT_MAX_PROGRESS = 0.5
 
-EventKind = Literal["feasible", "waiting", "infeasible_start", "lane_change_started", "completed",
-                    "aborted", "solver_failure", "fallback"]
+EventKind = Literal[
+    "feasible",
+    "waiting",
+    "infeasible_start",
+    "lane_change_started",
+    "completed",
+    "aborted",
+    "solver_failure",
+    "fallback",
+]
 EventLevel = Literal["info", "warn", "error"]
 OutcomeStatus = Literal["completed", "failed", "aborted", "not_attempted"]
 
@@ -271,15 +279,32 @@ def _waiting_references(hold: TcavPlan, start: TcavPlan) -> dict[str, TcavPlan]:
     CHDVs open the gap the *manoeuvre* needs, not only the one the waiting
     TCAV needs.
     """
-    lo = TcavPlan(None, 0.0, True, 0.0, 0.0, np.minimum(hold.x_m, start.x_m), hold.y_m, hold.heading_rad,
-                  np.minimum(hold.v_mps, start.v_mps))
-    hi = TcavPlan(None, 0.0, True, 0.0, 0.0, np.maximum(hold.x_m, start.x_m), hold.y_m, hold.heading_rad,
-                  np.maximum(hold.v_mps, start.v_mps))
+    lo = TcavPlan(
+        None,
+        0.0,
+        True,
+        0.0,
+        0.0,
+        np.minimum(hold.x_m, start.x_m),
+        hold.y_m,
+        hold.heading_rad,
+        np.minimum(hold.v_mps, start.v_mps),
+    )
+    hi = TcavPlan(
+        None,
+        0.0,
+        True,
+        0.0,
+        0.0,
+        np.maximum(hold.x_m, start.x_m),
+        hold.y_m,
+        hold.heading_rad,
+        np.maximum(hold.v_mps, start.v_mps),
+    )
     return {"FHDV1": lo, "PHDV1": hi}
 
 
-def run_scenario(scenario: Scenario, observer: Observer | None = None, *,
-                 solver: SolvesQP | None = None) -> RunResult:
+def run_scenario(scenario: Scenario, observer: Observer | None = None, *, solver: SolvesQP | None = None) -> RunResult:
     """Run the whole lane-change sequence of ``scenario`` in closed loop.
 
     ``solver`` replaces the one built from ``scenario.solver`` (for tests,
@@ -302,7 +327,9 @@ class _Run:
         self.a_emergency = lim.d_max_mps2  # emergency braking [m/s^2]
         R, m = scenario.vehicle.buffer_radius_m, ctl.circle_margin_m
         self.pparams = PlannerParams(
-            tau_s=self.tau, Np=scenario.timing.prediction_horizon, a_lat_max_mps2=lim.a_lat_max_mps2,
+            tau_s=self.tau,
+            Np=scenario.timing.prediction_horizon,
+            a_lat_max_mps2=lim.a_lat_max_mps2,
             end_gap_m=max(scenario.safety.l1_m, 2.0 * R + m),
         )
         self.max_wait_steps = round(scenario.timing.max_wait_s / self.tau)
@@ -334,40 +361,65 @@ class _Run:
         """Events and counters for a solution that is *applied*."""
         for level, r in sol.attempts:
             if r.status not in (QPStatus.SOLVED, QPStatus.INFEASIBLE):
-                self._event("solver_failure", "error",
-                            f"{c.role} QP level {level}: {r.status.value} {r.message}".strip(), lc, c.id)
+                self._event(
+                    "solver_failure",
+                    "error",
+                    f"{c.role} QP level {level}: {r.status.value} {r.message}".strip(),
+                    lc,
+                    c.id,
+                )
         if sol.level == 3:
             out.fallbacks += 1
-            self._event("fallback", "error", f"{c.role}: no QP solution, clearance fallback input "
-                        f"{sol.U[0]:.2f} m/s^2", lc, c.id)
+            self._event(
+                "fallback",
+                "error",
+                f"{c.role}: no QP solution, clearance fallback input {sol.U[0]:.2f} m/s^2",
+                lc,
+                c.id,
+            )
         elif sol.level >= 1:
             out.relaxations += 1
             what = "velocity rows softened" if sol.level == 1 else "gap rows softened"
             self._event("fallback", "warn", f"{c.role}: relaxed to level {sol.level} ({what})", lc, c.id)
 
     # ---- MPC calls ------------------------------------------------------------------------------
-    def _near_problems(self, chdvs: dict[str, _Chdv], plan: TcavPlan | dict[str, TcavPlan]
-                       ) -> dict[str, ChdvProblem]:
+    def _near_problems(self, chdvs: dict[str, _Chdv], plan: TcavPlan | dict[str, TcavPlan]) -> dict[str, ChdvProblem]:
         out = {}
         for near, far in (("FHDV1", "FHDV2"), ("PHDV1", "PHDV2")):
             c, f = chdvs[near], chdvs[far]
             p = plan[near] if isinstance(plan, dict) else plan
             other = chdvs["PHDV1" if near == "FHDV1" else "FHDV1"]
             out[near] = self.mpc.near_problem(
-                near, c.profile, c.state, p.x_m, p.v_mps, p.y_m,
-                lane_center_y_m(self.sc, c.lane), f.state, f.profile, other.state)
+                near,
+                c.profile,
+                c.state,
+                p.x_m,
+                p.v_mps,
+                p.y_m,
+                lane_center_y_m(self.sc, c.lane),
+                f.state,
+                f.profile,
+                other.state,
+            )
         return out
 
-    def _solve_near(self, chdvs: dict[str, _Chdv], plan: TcavPlan | dict[str, TcavPlan], first: int, last: int,
-                    out: LaneChangeOutcome) -> tuple[dict[str, ChdvProblem], dict[str, ChdvSolution]]:
+    def _solve_near(
+        self,
+        chdvs: dict[str, _Chdv],
+        plan: TcavPlan | dict[str, TcavPlan],
+        first: int,
+        last: int,
+        out: LaneChangeOutcome,
+    ) -> tuple[dict[str, ChdvProblem], dict[str, ChdvSolution]]:
         pbs = self._near_problems(chdvs, plan)
         sols = {r: self.mpc.solve(pb, self.solver, first, last, fallback=last >= 2) for r, pb in pbs.items()}
         for s in sols.values():
             self._count(s, out)
         return pbs, sols
 
-    def _solve_far(self, chdvs: dict[str, _Chdv], near: dict[str, ChdvSolution],
-                   out: LaneChangeOutcome) -> dict[str, ChdvSolution]:
+    def _solve_far(
+        self, chdvs: dict[str, _Chdv], near: dict[str, ChdvSolution], out: LaneChangeOutcome
+    ) -> dict[str, ChdvSolution]:
         sols = {}
         for near_role, far_role in (("FHDV1", "FHDV2"), ("PHDV1", "PHDV2")):
             f, n = chdvs[far_role], near[near_role]
@@ -380,19 +432,25 @@ class _Run:
         """Which hard gaps (l1 TCAV-near, l2 near-far) the *current* state misses ("" if none)."""
         l1, l2 = self.sc.safety.l1_m, self.sc.safety.l2_m
         x = {r: c.x for r, c in chdvs.items()}
-        gaps = {"FHDV1": (pose.x_m - x["FHDV1"], l1), "PHDV1": (x["PHDV1"] - pose.x_m, l1),
-                "FHDV2": (x["FHDV1"] - x["FHDV2"], l2), "PHDV2": (x["PHDV2"] - x["PHDV1"], l2)}
+        gaps = {
+            "FHDV1": (pose.x_m - x["FHDV1"], l1),
+            "PHDV1": (x["PHDV1"] - pose.x_m, l1),
+            "FHDV2": (x["FHDV1"] - x["FHDV2"], l2),
+            "PHDV2": (x["PHDV2"] - x["PHDV1"], l2),
+        }
         return ", ".join(r for r, (g, lim) in gaps.items() if g < lim)
 
     # ---- the fallback -------------------------------------------------------------------------------
     def _score(self, pbs: dict[str, ChdvProblem], sols: dict[str, ChdvSolution]) -> float:
         """Predicted clearance [m]: the worst margin of the near CHDVs' predicted states to their
         TCAV rows (gap l1, circles) and to their hard same-lane/secondary rows (>= 0: all met)."""
-        return min(min(self.mpc.clearance(pbs[r], s.x_m), self.mpc.lane_clearance(pbs[r], s.x_m))
-                   for r, s in sols.items())
+        return min(
+            min(self.mpc.clearance(pbs[r], s.x_m), self.mpc.lane_clearance(pbs[r], s.x_m)) for r, s in sols.items()
+        )
 
-    def _evaluate(self, name: str, chdvs: dict[str, _Chdv], plan: TcavPlan, aborting: bool,
-                  out: LaneChangeOutcome) -> _Option:
+    def _evaluate(
+        self, name: str, chdvs: dict[str, _Chdv], plan: TcavPlan, aborting: bool, out: LaneChangeOutcome
+    ) -> _Option:
         """Near QPs for one TCAV option: levels 0..1; if not solved, level 2 / fallback inputs for the score."""
         pbs, sols = self._solve_near(chdvs, plan, 0, 1, out)
         ok = all(s.level >= 0 for s in sols.values())
@@ -400,9 +458,17 @@ class _Run:
             pbs, sols = self._solve_near(chdvs, plan, 2, 2, out)
         return _Option(name, plan, aborting, sols, ok, self._score(pbs, sols))
 
-    def _fallback(self, chdvs: dict[str, _Chdv], pose: Pose, path: CubicPath, aborting: bool,
-                  abort_end: float | None, y_origin: float, nominal: _Option,
-                  out: LaneChangeOutcome) -> _Option:
+    def _fallback(
+        self,
+        chdvs: dict[str, _Chdv],
+        pose: Pose,
+        path: CubicPath,
+        aborting: bool,
+        abort_end: float | None,
+        y_origin: float,
+        nominal: _Option,
+        out: LaneChangeOutcome,
+    ) -> _Option:
         """Choose the TCAV's action when a near QP has no solution with its hard rows.
 
         Options, in order of preference: the nominal plan (with the near
@@ -420,12 +486,15 @@ class _Run:
         """
         specs: list[tuple[str, bool, float]] = []
         if not aborting:
-            specs += [("hold", False, 0.0), ("brake", False, self.a_brake),
-                      ("brake_hard", False, self.a_emergency)]
+            specs += [("hold", False, 0.0), ("brake", False, self.a_brake), ("brake_hard", False, self.a_emergency)]
         progress = abs(pose.y_m - y_origin) / max(abs(self._y_target - y_origin), 1e-9)
         if aborting or (self.sc.controller.abort_on_infeasible and progress < ABORT_MAX_PROGRESS):
-            specs += [("abort_hold", True, 0.0), ("abort_brake", True, self.a_brake),
-                      ("abort_brake_hard", True, self.a_emergency), ("abort_accelerate", True, self.a_lc)]
+            specs += [
+                ("abort_hold", True, 0.0),
+                ("abort_brake", True, self.a_brake),
+                ("abort_brake_hard", True, self.a_emergency),
+                ("abort_accelerate", True, self.a_lc),
+            ]
         if aborting:
             specs = [s for s in specs if s[0] != "abort_hold"]  # abort_hold is the nominal then
         if nominal.score >= 0.0:
@@ -444,20 +513,61 @@ class _Run:
         return max(options, key=lambda o: o.score)
 
     # ---- recording ------------------------------------------------------------------------------
-    def _rows(self, lc: int, phase: str, pose: Pose, tcav_a: float, tcav_status: str, tcav_lane: int,
-              chdvs: dict[str, _Chdv], sols: dict[str, ChdvSolution]) -> list[VehicleRow]:
-        rows = [VehicleRow(self.step, self.t, self.sc.cav.id, "TCAV", lc, tcav_lane, phase, pose.x_m,
-                           pose.y_m, pose.v_mps, tcav_a, (tcav_a - self.tcav_a_prev) / self.tau,
-                           pose.heading_rad, 0.0, tcav_status)]
+    def _rows(
+        self,
+        lc: int,
+        phase: str,
+        pose: Pose,
+        tcav_a: float,
+        tcav_status: str,
+        tcav_lane: int,
+        chdvs: dict[str, _Chdv],
+        sols: dict[str, ChdvSolution],
+    ) -> list[VehicleRow]:
+        rows = [
+            VehicleRow(
+                self.step,
+                self.t,
+                self.sc.cav.id,
+                "TCAV",
+                lc,
+                tcav_lane,
+                phase,
+                pose.x_m,
+                pose.y_m,
+                pose.v_mps,
+                tcav_a,
+                (tcav_a - self.tcav_a_prev) / self.tau,
+                pose.heading_rad,
+                0.0,
+                tcav_status,
+            )
+        ]
         labels = {0: "solved", 1: "relaxed_velocity", 2: "relaxed_gap", 3: "fallback_input"}
         for role in ROLES:
             c, s = chdvs[role], sols[role]
             a = float(s.U[0])
             prev = a if math.isnan(c.a_prev) else c.a_prev
             y = lane_center_y_m(self.sc, c.lane)
-            rows.append(VehicleRow(self.step, self.t, c.id, role, c.lane_change, c.lane, phase, c.x, y, c.v,
-                                   a, (a - prev) / self.tau, 0.0, float(s.velocity_slack_mps[0]),
-                                   labels[s.level]))
+            rows.append(
+                VehicleRow(
+                    self.step,
+                    self.t,
+                    c.id,
+                    role,
+                    c.lane_change,
+                    c.lane,
+                    phase,
+                    c.x,
+                    y,
+                    c.v,
+                    a,
+                    (a - prev) / self.tau,
+                    0.0,
+                    float(s.velocity_slack_mps[0]),
+                    labels[s.level],
+                )
+            )
         return rows
 
     def _record(self, rows: Sequence[VehicleRow], lc: int, phase: str, plan: TcavPlan) -> None:
@@ -489,19 +599,42 @@ class _Run:
             else:
                 origin = lc.target_lane
         # the TCAV's final state
-        final = VehicleRow(self.step, self.t, self.sc.cav.id, "TCAV", last, origin,
-                           "final", pose.x_m, pose.y_m, pose.v_mps, 0.0, 0.0, pose.heading_rad, 0.0, "final")
+        final = VehicleRow(
+            self.step,
+            self.t,
+            self.sc.cav.id,
+            "TCAV",
+            last,
+            origin,
+            "final",
+            pose.x_m,
+            pose.y_m,
+            pose.v_mps,
+            0.0,
+            0.0,
+            pose.heading_rad,
+            0.0,
+            "final",
+        )
         self.trace.append(final)
-        return RunResult(self.sc.name, tuple(outcomes), tuple(self.events), self.trace, self.step, self.t,
-                         time.perf_counter() - wall0)
+        return RunResult(
+            self.sc.name,
+            tuple(outcomes),
+            tuple(self.events),
+            self.trace,
+            self.step,
+            self.t,
+            time.perf_counter() - wall0,
+        )
 
-    def _lane_change(self, j: int, origin: int, pose: Pose, speeds: SpeedDraw,
-                     out: LaneChangeOutcome) -> Pose:
+    def _lane_change(self, j: int, origin: int, pose: Pose, speeds: SpeedDraw, out: LaneChangeOutcome) -> Pose:
         sc = self.sc
         lc = sc.lane_changes[j]
         speed_ref = None if j == 0 or sc.controller.later_lane_speeds == "traffic" else pose.v_mps
-        chdvs = {r: _Chdv(i.id, r, j, i.lane, i.profile, i.x_m, i.v_mps)
-                 for r, i in place_chdvs(sc, j, pose.x_m, speeds, speed_ref).items()}
+        chdvs = {
+            r: _Chdv(i.id, r, j, i.lane, i.profile, i.x_m, i.v_mps)
+            for r, i in place_chdvs(sc, j, pose.x_m, speeds, speed_ref).items()
+        }
         y_target = lane_center_y_m(sc, lc.target_lane)
         self._y_target = y_target
         y_origin = lane_center_y_m(sc, origin)
@@ -520,11 +653,17 @@ class _Run:
             tcav_status = phase
             if phase == "waiting":
                 if sc.controller.tcav_accel_mps2 is None:  # eq. 3, capped by a_max^L
-                    self.a_lc = lane_change_acceleration(pose.v_mps, y_target - pose.y_m,
-                                                         sc.limits.a_lat_max_mps2, self.tau, self.a_cap)
-                plan = plan_lane_change(pose, y_target, self.a_lc, self.pparams,
-                                        (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
-                                        (chdvs["PHDV1"].x, chdvs["PHDV1"].v))
+                    self.a_lc = lane_change_acceleration(
+                        pose.v_mps, y_target - pose.y_m, sc.limits.a_lat_max_mps2, self.tau, self.a_cap
+                    )
+                plan = plan_lane_change(
+                    pose,
+                    y_target,
+                    self.a_lc,
+                    self.pparams,
+                    (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
+                    (chdvs["PHDV1"].x, chdvs["PHDV1"].v),
+                )
                 feasible, why = False, "window empty"
                 short = self._short_gaps(chdvs, pose)
                 if short:
@@ -540,9 +679,12 @@ class _Run:
                     out.waited_s = wait_steps * self.tau
                     out.start_t_s = self.t
                     self._event("feasible", "info", f"lane change {j} feasible after {out.waited_s:g} s", j)
-                    self._event("lane_change_started", "info",
-                                f"to lane {lc.target_lane}, end x {plan.path.end_x_m if plan.path else pose.x_m:.1f} m",
-                                j)
+                    self._event(
+                        "lane_change_started",
+                        "info",
+                        f"to lane {lc.target_lane}, end x {plan.path.end_x_m if plan.path else pose.x_m:.1f} m",
+                        j,
+                    )
                     phase, path, tcav_status = "changing", plan.path, "changing"
                 else:
                     if wait_steps >= self.max_wait_steps:
@@ -565,14 +707,18 @@ class _Run:
                 if aborting:
                     plan = plan_lane_change(pose, y_origin, 0.0, self.pparams, previous_end_x_m=abort_end)
                 else:
-                    plan = plan_lane_change(pose, y_target, self.a_lc, self.pparams,
-                                            (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
-                                            (chdvs["PHDV1"].x, chdvs["PHDV1"].v),
-                                            previous_end_x_m=path.end_x_m)
+                    plan = plan_lane_change(
+                        pose,
+                        y_target,
+                        self.a_lc,
+                        self.pparams,
+                        (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
+                        (chdvs["PHDV1"].x, chdvs["PHDV1"].v),
+                        previous_end_x_m=path.end_x_m,
+                    )
                 _, near = self._solve_near(chdvs, plan, 0, 1, out)
                 if any(s.level < 0 for s in near.values()):
-                    failed = ", ".join(f"{r}: {s.attempts[-1][1].status.value}"
-                                       for r, s in near.items() if s.level < 0)
+                    failed = ", ".join(f"{r}: {s.attempts[-1][1].status.value}" for r, s in near.items() if s.level < 0)
                     self._event("solver_failure", "warn", f"near QP not solved mid-manoeuvre ({failed})", j)
                     pbs2, near2 = self._solve_near(chdvs, plan, 2, 2, out)
                     nominal = _Option("nominal", plan, aborting, near2, False, self._score(pbs2, near2))
@@ -580,9 +726,14 @@ class _Run:
                     choice = self._fallback(chdvs, pose, cur_path, aborting, abort_end, y_origin, nominal, out)
                     out.fallbacks += 1
                     safe = choice.ok or choice.score >= 0.0
-                    self._event("fallback", "warn" if safe else "error",
-                                f"TCAV {choice.name} (near QPs {'solved' if choice.ok else 'not solved'}, "
-                                f"predicted clearance {choice.score:.2f} m)", j, sc.cav.id)
+                    self._event(
+                        "fallback",
+                        "warn" if safe else "error",
+                        f"TCAV {choice.name} (near QPs {'solved' if choice.ok else 'not solved'}, "
+                        f"predicted clearance {choice.score:.2f} m)",
+                        j,
+                        sc.cav.id,
+                    )
                     plan, near = choice.plan, choice.near
                     tcav_status = f"fallback_{choice.name}"
                     if choice.aborting and not aborting:
@@ -613,8 +764,11 @@ class _Run:
                 c.a_prev = u
             self.step += 1
             target = y_target if phase == "changing" else y_origin
-            if phase != "waiting" and abs(pose.y_m - target) <= COMPLETION_Y_TOL_M \
-                    and abs(pose.heading_rad) <= COMPLETION_HEADING_TOL_RAD:
+            if (
+                phase != "waiting"
+                and abs(pose.y_m - target) <= COMPLETION_Y_TOL_M
+                and abs(pose.heading_rad) <= COMPLETION_HEADING_TOL_RAD
+            ):
                 pose = Pose(pose.x_m, target, pose.v_mps, 0.0)
                 out.end_t_s = self.t
                 out.duration_s = self.t - out.start_t_s
@@ -631,8 +785,25 @@ class _Run:
                 out.duration_s = self.t - out.start_t_s
         # the released CHDVs' last state, and this lane change's statistics
         for r, c in chdvs.items():
-            self.trace.append(VehicleRow(self.step, self.t, c.id, r, j, c.lane, "released", c.x,
-                                         lane_center_y_m(sc, c.lane), c.v, 0.0, 0.0, 0.0, 0.0, "released"))
+            self.trace.append(
+                VehicleRow(
+                    self.step,
+                    self.t,
+                    c.id,
+                    r,
+                    j,
+                    c.lane,
+                    "released",
+                    c.x,
+                    lane_center_y_m(sc, c.lane),
+                    c.v,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    "released",
+                )
+            )
             min_dist[r] = min(min_dist[r], math.hypot(c.x - pose.x_m, lane_center_y_m(sc, c.lane) - pose.y_m))
         out.min_center_distance_m = min_dist
         return pose

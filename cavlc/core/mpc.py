@@ -79,8 +79,9 @@ def circle_separation(dy_m: FloatArray, radius_m: float, margin_m: float) -> Flo
     return sep
 
 
-def secondary_collision_bounds(side: int, x0: FloatArray, far0: FloatArray, l2_m: float, tau_s: float,
-                               far_d_max_mps2: float, far_a_max_mps2: float) -> tuple[float, float]:
+def secondary_collision_bounds(
+    side: int, x0: FloatArray, far0: FloatArray, l2_m: float, tau_s: float, far_d_max_mps2: float, far_a_max_mps2: float
+) -> tuple[float, float]:
     r"""Bounds on the near CHDV's first input so the far one can still keep ``l2`` (eqs. 13-4, 14-4).
 
     FHDV1 (far follower behind): :math:`u \ge 2(l_2 - p)/\tau^2 + d_{max}`;
@@ -152,8 +153,9 @@ class ChdvMpc:
         self.MxX, self.MxV = self.Mx[0::2], self.Mx[1::2]
         self.C_jerk = jerk_matrix(self.Nc)
         self.Q, self.R, self.w_jerk = w.q_tracking, w.r_input, w.jerk
-        self.Huu = 2.0 * (self.Q * (self.Sx.T @ self.Sx + self.Sv.T @ self.Sv)
-                          + self.R * np.eye(self.Nc) + self.w_jerk * self.C_jerk)
+        self.Huu = 2.0 * (
+            self.Q * (self.Sx.T @ self.Sx + self.Sv.T @ self.Sv) + self.R * np.eye(self.Nc) + self.w_jerk * self.C_jerk
+        )
         self.gap_slack_weight = c.gap_slack_weight
         self.radius = scenario.vehicle.buffer_radius_m
         self.margin = c.circle_margin_m
@@ -170,15 +172,15 @@ class ChdvMpc:
         return self.MxX @ x0 + self.Sx @ U, self.MxV @ x0 + self.Sv @ U
 
     # ---- problems ----------------------------------------------------------------------------
-    def _tracking(self, side: int, x0: FloatArray, gap_x: FloatArray, ref_v: FloatArray
-                  ) -> tuple[FloatArray, FloatArray]:
+    def _tracking(
+        self, side: int, x0: FloatArray, gap_x: FloatArray, ref_v: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         """Track the gap target, unless cruising leaves a larger gap already (never close a gap)."""
         cruise = x0[0] + x0[1] * self.k_t
         use_gap = (gap_x < cruise) if side == FOLLOWER else (gap_x > cruise)
         return np.where(use_gap, gap_x, cruise), np.where(use_gap, ref_v, x0[1])
 
-    def _reachable(self, side: int, x0: FloatArray, v_ref: FloatArray, profile: CooperationProfile
-                   ) -> FloatArray:
+    def _reachable(self, side: int, x0: FloatArray, v_ref: FloatArray, profile: CooperationProfile) -> FloatArray:
         """The velocity-row bounds, clipped to what the profile's input range can reach.
 
         A follower already faster than its reference cannot be slower than
@@ -196,10 +198,19 @@ class ChdvMpc:
             out = np.minimum(v_ref, x0[1] + profile.a_max_mps2 * self.k_t - self._REACH_TOL)
         return out
 
-    def near_problem(self, role: str, profile: CooperationProfile, x0: FloatArray,
-                     tcav_x_m: FloatArray, tcav_v_mps: FloatArray, tcav_y_m: FloatArray, lane_y_m: float,
-                     far0: FloatArray | None = None, far_profile: CooperationProfile | None = None,
-                     other_near0: FloatArray | None = None) -> ChdvProblem:
+    def near_problem(
+        self,
+        role: str,
+        profile: CooperationProfile,
+        x0: FloatArray,
+        tcav_x_m: FloatArray,
+        tcav_v_mps: FloatArray,
+        tcav_y_m: FloatArray,
+        lane_y_m: float,
+        far0: FloatArray | None = None,
+        far_profile: CooperationProfile | None = None,
+        other_near0: FloatArray | None = None,
+    ) -> ChdvProblem:
         """J1 (eqs. 9-14) for FHDV1/PHDV1 given the TCAV's predicted (planned) states.
 
         ``other_near0``: the other near CHDV's state (same lane, across the
@@ -228,8 +239,7 @@ class ChdvMpc:
         vb = self._reachable(s, x0, tcav_v_mps, profile)
         return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi, lane_bound, secondary)
 
-    def secondary_collision_rows(self, side: int, far0: FloatArray, far_profile: CooperationProfile
-                                 ) -> FloatArray:
+    def secondary_collision_rows(self, side: int, far0: FloatArray, far_profile: CooperationProfile) -> FloatArray:
         r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows.
 
         The far CHDV's best response is to brake at its ``d_max`` (FHDV2,
@@ -249,8 +259,9 @@ class ChdvMpc:
         out: FloatArray = x_best + side * self.l2
         return out
 
-    def far_problem(self, role: str, profile: CooperationProfile, x0: FloatArray,
-                    near_x_m: FloatArray, near_v_mps: FloatArray) -> ChdvProblem:
+    def far_problem(
+        self, role: str, profile: CooperationProfile, x0: FloatArray, near_x_m: FloatArray, near_v_mps: FloatArray
+    ) -> ChdvProblem:
         """J2 (eqs. 15-19) for FHDV2/PHDV2 given the near CHDV's predicted states (same lane)."""
         s = side_of(role)
         req = max(self.l2, 2.0 * self.radius + self.margin)
@@ -267,8 +278,9 @@ class ChdvMpc:
             return self.Np
         return self.Nc if profile.velocity == "soft" else 0
 
-    def _structure(self, side: int, nv: int, npos: int, w_v: float, lane: bool, sec: bool
-                   ) -> tuple[FloatArray, FloatArray]:
+    def _structure(
+        self, side: int, nv: int, npos: int, w_v: float, lane: bool, sec: bool
+    ) -> tuple[FloatArray, FloatArray]:
         key = (side, nv, npos, w_v, lane, sec)
         cached = self._structures.get(key)
         if cached is not None:
@@ -333,8 +345,9 @@ class ChdvMpc:
             worst = min(worst, float(np.min(pb.side * (x_m - pb.secondary_bound_m))))
         return worst
 
-    def solve(self, pb: ChdvProblem, solver: SolvesQP, first_level: int = 0, last_level: int = 2,
-              fallback: bool = True) -> ChdvSolution:
+    def solve(
+        self, pb: ChdvProblem, solver: SolvesQP, first_level: int = 0, last_level: int = 2, fallback: bool = True
+    ) -> ChdvSolution:
         """Try levels ``first_level..last_level``; if none solves and ``fallback``, the
         clearance fallback input (level 3); else a solution with ``level = -1`` and NaN inputs."""
         attempts: list[tuple[int, QPResult]] = []

@@ -82,8 +82,9 @@ def rollover_free_length(speed_mps: float, y_e_m: float, a_lat_mps2: float) -> f
     return speed_mps * math.sqrt(6.0 * abs(y_e_m) / a_lat_mps2)
 
 
-def lane_change_acceleration(speed_mps: float, y_e_m: float, a_lat_mps2: float, tau_s: float,
-                             a_cap_mps2: float) -> float:
+def lane_change_acceleration(
+    speed_mps: float, y_e_m: float, a_lat_mps2: float, tau_s: float, a_cap_mps2: float
+) -> float:
     """Eq. 3 capped: ``min(2 (x_f - u tau) / tau^2, a_max^L)`` with ``x_f`` of eq. 2 [m/s^2].
 
     Eq. 3 asks for the acceleration that covers the rollover-free length in
@@ -115,8 +116,9 @@ def time_to_travel(v0_mps: float, a_mps2: float, d_m: float) -> float:
     return (-v0_mps + math.sqrt(disc)) / a_mps2
 
 
-def peak_lateral_acceleration(tan_theta: float, x_e: FloatArray | float, y_e: float, v0_mps: float,
-                              a_mps2: float) -> FloatArray:
+def peak_lateral_acceleration(
+    tan_theta: float, x_e: FloatArray | float, y_e: float, v0_mps: float, a_mps2: float
+) -> FloatArray:
     r"""Peak :math:`|\ddot y|` [m/s^2] along the cubic to ``(x_e, y_e)`` driven at ``v0 + a t``.
 
     Vectorised over ``x_e``. The quadratic in ``x`` is evaluated at both
@@ -215,8 +217,9 @@ def hold_lane(pose: Pose, params: PlannerParams, accel_mps2: float = 0.0) -> Tca
     return TcavPlan(None, accel_mps2, True, 0.0, 0.0, x, y, h, v)
 
 
-def path_plan(pose: Pose, path: CubicPath, accel_mps2: float, params: PlannerParams,
-              window_ok: bool = True) -> TcavPlan:
+def path_plan(
+    pose: Pose, path: CubicPath, accel_mps2: float, params: PlannerParams, window_ok: bool = True
+) -> TcavPlan:
     """Follow an existing ``path`` with a different acceleration (fallback options)."""
     x, y, h, v = _predict(pose, path, accel_mps2, params)
     remaining = max(path.end_x_m - pose.x_m, 0.0)

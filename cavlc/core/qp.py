@@ -116,16 +116,18 @@ def validate(qp: QP, matrices: bool = True) -> str | None:
         return f"P must be ({n}, {n}) for q of shape {qp.q.shape}, got {qp.P.shape}"
     if (qp.G is None) != (qp.h is None):
         return "G and h must be given together"
-    if qp.G is not None and qp.h is not None and (qp.G.ndim != 2 or qp.G.shape[1] != n
-                                                   or qp.h.shape != (qp.G.shape[0],)):
+    if (
+        qp.G is not None
+        and qp.h is not None
+        and (qp.G.ndim != 2 or qp.G.shape[1] != n or qp.h.shape != (qp.G.shape[0],))
+    ):
         return f"G must be (m, {n}) and h (m,), got {qp.G.shape} and {qp.h.shape}"
     for name, b in (("lb", qp.lb), ("ub", qp.ub)):
         if b is not None and b.shape != (n,):
             return f"{name} must be ({n},), got {b.shape}"
     if not np.isfinite(qp.q).all() or (matrices and not np.isfinite(qp.P).all()):
         return "P and q must be finite"
-    if qp.G is not None and qp.h is not None and (np.isnan(qp.h).any()
-                                                   or (matrices and not np.isfinite(qp.G).all())):
+    if qp.G is not None and qp.h is not None and (np.isnan(qp.h).any() or (matrices and not np.isfinite(qp.G).all())):
         return "G must be finite and h not NaN"
     for name, b in (("lb", qp.lb), ("ub", qp.ub)):
         if b is not None and np.any(np.isnan(b)):
@@ -137,8 +139,15 @@ def _bounds_conflict(qp: QP, tolerance: float) -> bool:
     return qp.lb is not None and qp.ub is not None and bool(np.any(qp.lb > qp.ub + tolerance))
 
 
-def _checked(qp: QP, x: FloatArray | None, status: QPStatus, iterations: int | None,
-             elapsed_s: float, tolerance: float, message: str = "") -> QPResult:
+def _checked(
+    qp: QP,
+    x: FloatArray | None,
+    status: QPStatus,
+    iterations: int | None,
+    elapsed_s: float,
+    tolerance: float,
+    message: str = "",
+) -> QPResult:
     """Accept ``x`` only if the backend solved it and the residual is below ``tolerance``."""
     if x is None or not np.all(np.isfinite(x)):
         bad = QPStatus.NUMERICAL if status is QPStatus.SOLVED else status
@@ -147,8 +156,9 @@ def _checked(qp: QP, x: FloatArray | None, status: QPStatus, iterations: int | N
     if status is not QPStatus.SOLVED:
         return QPResult(None, status, iterations, elapsed_s, res, message)
     if res > tolerance:
-        return QPResult(None, QPStatus.NUMERICAL, iterations, elapsed_s, res,
-                        f"residual {res:.3g} above tolerance {tolerance:.3g}")
+        return QPResult(
+            None, QPStatus.NUMERICAL, iterations, elapsed_s, res, f"residual {res:.3g} above tolerance {tolerance:.3g}"
+        )
     return QPResult(x, QPStatus.SOLVED, iterations, elapsed_s, res, message)
 
 
@@ -166,8 +176,9 @@ def _piqp_status(status: Any) -> QPStatus:
     return QPStatus.ERROR
 
 
-def solve_with_qpsolvers(qp: QP, backend: str, options: Mapping[str, Any] | None = None,
-                         tolerance: float = DEFAULT_TOLERANCE) -> QPResult:
+def solve_with_qpsolvers(
+    qp: QP, backend: str, options: Mapping[str, Any] | None = None, tolerance: float = DEFAULT_TOLERANCE
+) -> QPResult:
     """Solve through ``qpsolvers.solve_problem(problem, solver=backend, **options)``."""
     problem_error = validate(qp)
     if problem_error is not None:
@@ -181,8 +192,7 @@ def solve_with_qpsolvers(qp: QP, backend: str, options: Mapping[str, Any] | None
         problem = qpsolvers.Problem(qp.P, qp.q, qp.G, qp.h, None, None, qp.lb, qp.ub)
         sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
     except Exception as exc:  # a backend failure is a status, never an exception
-        return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan,
-                        f"{type(exc).__name__}: {exc}")
+        return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}")
     elapsed = time.perf_counter() - t0
     iterations: int | None = None
     status = QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE
@@ -201,8 +211,7 @@ class NativePiqp:
     unknown name is rejected when the object is made (``ValueError``).
     """
 
-    def __init__(self, options: Mapping[str, Any] | None = None,
-                 tolerance: float = DEFAULT_TOLERANCE) -> None:
+    def __init__(self, options: Mapping[str, Any] | None = None, tolerance: float = DEFAULT_TOLERANCE) -> None:
         import piqp
 
         self._piqp = piqp
@@ -237,8 +246,9 @@ class NativePiqp:
         except Exception as exc:
             if qp.structure_key is not None:
                 self._solvers.pop(qp.structure_key, None)
-            return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan,
-                            f"{type(exc).__name__}: {exc}")
+            return QPResult(
+                None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}"
+            )
         return _checked(qp, x, _piqp_status(status), iterations, time.perf_counter() - t0, self.tolerance)
 
     def _setup_or_update_and_solve(self, qp: QP) -> Any:
@@ -273,8 +283,13 @@ class QPSolver:
     :func:`solve_with_qpsolvers`.
     """
 
-    def __init__(self, backend: str = "piqp", options: Mapping[str, Any] | None = None,
-                 native: bool = True, tolerance: float = DEFAULT_TOLERANCE) -> None:
+    def __init__(
+        self,
+        backend: str = "piqp",
+        options: Mapping[str, Any] | None = None,
+        native: bool = True,
+        tolerance: float = DEFAULT_TOLERANCE,
+    ) -> None:
         import qpsolvers
 
         if backend not in qpsolvers.available_solvers:

@@ -125,8 +125,12 @@ def check_trace(columns: Mapping[str, Any], scenario: Scenario) -> SafetyReport:
             xs = {str(role[i]): x[i] for i in idx if role[i] != "TCAV" and lc[i] == lc[ti]}
             ids = {str(role[i]): str(vid[i]) for i in idx if role[i] != "TCAV" and lc[i] == lc[ti]}
             me = str(vid[ti])
-            checks = [("gap_l1", "FHDV1", None, l1), ("gap_l1", None, "PHDV1", l1),
-                      ("gap_l2", "FHDV2", "FHDV1", l2), ("gap_l2", "PHDV1", "PHDV2", l2)]
+            checks = [
+                ("gap_l1", "FHDV1", None, l1),
+                ("gap_l1", None, "PHDV1", l1),
+                ("gap_l2", "FHDV2", "FHDV1", l2),
+                ("gap_l2", "PHDV1", "PHDV2", l2),
+            ]
             for kind, back, front, limit in checks:
                 if (back is not None and back not in xs) or (front is not None and front not in xs):
                     continue

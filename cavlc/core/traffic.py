@@ -81,8 +81,9 @@ def draw_speeds(scenario: Scenario) -> SpeedDraw:
     return SpeedDraw(max(tcav, 0.0), tuple(per_lc))
 
 
-def place_chdvs(scenario: Scenario, index: int, tcav_x_m: float, speeds: SpeedDraw,
-                speed_reference_mps: float | None = None) -> dict[str, ChdvInit]:
+def place_chdvs(
+    scenario: Scenario, index: int, tcav_x_m: float, speeds: SpeedDraw, speed_reference_mps: float | None = None
+) -> dict[str, ChdvInit]:
     """The CHDVs of lane change ``index``, placed around the TCAV at ``tcav_x_m`` (role -> state).
 
     ``speed_reference_mps``: if given, the drawn speeds are shifted so that

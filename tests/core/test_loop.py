@@ -201,14 +201,25 @@ def test_qp_failure_mid_manoeuvre_is_an_event_with_a_safe_fallback(status: QPSta
 def squeeze(f_pos: float, p_pos: float, abort: bool = True) -> Scenario:
     """Adversarial drivers (not in the paper): FHDV1 can only accelerate (>= 2 m/s^2), PHDV1 only
     brake (<= -3 m/s^2), so a lane change that starts feasibly becomes infeasible mid-manoeuvre."""
-    profs = (*builtin_profiles(), CooperationProfile("brakes", "soft", -5.08, -3.0),
-             CooperationProfile("pushes", "soft", 2.0, 5.08))
-    over = {"FHDV1": {"position_m": f_pos, "speed_mps": 30.0}, "PHDV1": {"position_m": p_pos, "speed_mps": 30.0},
-            "FHDV2": {"position_m": f_pos - 20, "speed_mps": 30.0},
-            "PHDV2": {"position_m": p_pos + 20, "speed_mps": 30.0}}
+    profs = (
+        *builtin_profiles(),
+        CooperationProfile("brakes", "soft", -5.08, -3.0),
+        CooperationProfile("pushes", "soft", 2.0, 5.08),
+    )
+    over = {
+        "FHDV1": {"position_m": f_pos, "speed_mps": 30.0},
+        "PHDV1": {"position_m": p_pos, "speed_mps": 30.0},
+        "FHDV2": {"position_m": f_pos - 20, "speed_mps": 30.0},
+        "PHDV2": {"position_m": p_pos + 20, "speed_mps": 30.0},
+    }
     lc = lane_change(0, 1, ["active", "pushes", "brakes", "active"], **over)
-    return Scenario(name="squeeze", lane_changes=(lc, lane_change(1, 2)), cav=CavStart(speed_mps=30.0),
-                    cooperation=profs, controller=Controller(abort_on_infeasible=abort))
+    return Scenario(
+        name="squeeze",
+        lane_changes=(lc, lane_change(1, 2)),
+        cav=CavStart(speed_mps=30.0),
+        cooperation=profs,
+        controller=Controller(abort_on_infeasible=abort),
+    )
 
 
 def test_squeezed_tcav_aborts_back_to_its_lane_centre() -> None:
