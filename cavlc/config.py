@@ -133,17 +133,27 @@ class CooperationProfile:
     slack_weight: float = 15.0  # P for this profile
 
 
-def builtin_profiles() -> tuple[CooperationProfile, ...]:
+def builtin_profiles(limits: Limits | None = None, p_slack: float = 15.0) -> tuple[CooperationProfile, ...]:
     """The ``active`` and ``inactive`` profiles a scenario starts from.
 
-    The inactive input range is not given in the paper: it is a free
-    parameter to calibrate (``docs/model.md``); the default here is half the
-    full range.
+    ``active`` uses the full input range of ``limits``; ``inactive`` half of
+    it, with soft velocity constraints. The inactive range is not given in
+    the paper: it is a free parameter to calibrate (``docs/model.md``).
+    Both take the slack weight ``p_slack`` (P).
     """
+    lim = limits or Limits()
     return (
-        CooperationProfile(name="active", velocity="hard"),
-        CooperationProfile(name="inactive", velocity="soft", d_max_mps2=-2.54, a_max_mps2=2.54),
+        CooperationProfile("active", "hard", lim.d_max_mps2, lim.a_max_mps2, p_slack),
+        CooperationProfile("inactive", "soft", 0.5 * lim.d_max_mps2, 0.5 * lim.a_max_mps2, p_slack),
     )
+
+
+def profile_defaults(name: str, limits: Limits | None = None, p_slack: float = 15.0) -> CooperationProfile:
+    """What a profile called ``name`` holds where the scenario does not say:
+    the built-in profile of that name, else the active one renamed."""
+    builtins = {p.name: p for p in builtin_profiles(limits, p_slack)}
+    base = builtins.get(name, builtins["active"])
+    return CooperationProfile(name, base.velocity, base.d_max_mps2, base.a_max_mps2, base.slack_weight)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any, Literal, get_args, get_origin
 
 from cavlc import config
 from cavlc.errors import Diagnostic, ScenarioError
-from cavlc.fields import FieldPathError, field_info, hints, public_fields, set_path, strip_optional
+from cavlc.fields import FieldPathError, field_info, hints, public_fields, set_path, strip_optional, yaml_key
 from cavlc.schema import did_you_mean, schema_diagnostics
 from cavlc.units import UnitError, describe, kind_of_field, to_si, type_name
 from cavlc.yamlsource import Path_, Source, display_path, read_source
@@ -116,6 +116,8 @@ class _Converter:
     def __init__(self, source: Source) -> None:
         self.source = source
         self.errors: list[Diagnostic] = []
+        #: profile name -> the YAML keys the file gives for it
+        self.explicit_profile_fields: dict[str, set[str]] = {}
 
     def fail(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> _InvalidError:
         self.errors.append(self.source.diagnostic(path, expected, found, key=key, hint=hint))
@@ -132,9 +134,24 @@ class _Converter:
         }
         try:
             scenario: config.Scenario = self.build(config.Scenario, data, (), special)
-            return scenario
         except _InvalidError:
             return None
+        return self._derive_profiles(scenario)
+
+    def _derive_profiles(self, s: config.Scenario) -> config.Scenario:
+        """Fill the profile fields the file does not give from ``limits`` and ``weights.P``
+        (:func:`cavlc.config.profile_defaults`)."""
+        profiles = []
+        for p in s.cooperation:
+            base = config.profile_defaults(p.name, s.limits, s.weights.p_slack)
+            given = self.explicit_profile_fields.get(p.name, set())
+            changes = {
+                f.name: getattr(base, f.name)
+                for f in dataclasses.fields(p)
+                if f.name != "name" and yaml_key(f) not in given
+            }
+            profiles.append(dataclasses.replace(p, **changes))
+        return dataclasses.replace(s, cooperation=tuple(profiles))
 
     def build(
         self,
@@ -298,6 +315,8 @@ class _Converter:
             raise self.fail(path, "a mapping of profile name -> profile", type_name(raw))
         broken = False
         for name, body in raw.items():
+            if isinstance(body, dict):
+                self.explicit_profile_fields[name] = set(body)
             base = dataclasses.asdict(profiles.get(name, config.CooperationProfile(name=name)))
             try:
                 profile = self.build(

@@ -78,6 +78,19 @@ for _tag, _regexp, _first in (
     _Loader.add_implicit_resolver(_TAG + _tag, _regexp, _first)
 
 
+class _Dumper(yaml.SafeDumper):
+    """A SafeDumper that quotes every string the YAML 1.2 reader above would
+    take for a number, boolean or null (``"1e3"``, ``"0o17"``, ``"null"``)."""
+
+
+_Dumper.yaml_implicit_resolvers = _Loader.yaml_implicit_resolvers
+
+
+def dump_yaml(document: Any) -> str:
+    """YAML text that :func:`parse_source` reads back as ``document``."""
+    return yaml.dump(document, Dumper=_Dumper, sort_keys=False, allow_unicode=True)
+
+
 def display_path(path: Path_) -> str:
     """``("lane_changes", 0, "chdvs")`` -> ``lane_changes[0].chdvs``."""
     out = ""

@@ -15,7 +15,7 @@ from cavlc.fields import public_fields
 from cavlc.scenario import load_scenario, load_source, to_document
 from cavlc.schema import schema
 from cavlc.units import kind_of_field, to_si
-from cavlc.yamlsource import parse_source
+from cavlc.yamlsource import dump_yaml, parse_source
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.yaml"))
@@ -26,7 +26,7 @@ def validator() -> Draft202012Validator:
 
 
 def reload(document: dict[str, Any], name: str) -> config.Scenario:
-    text = yaml.safe_dump(document, sort_keys=False, allow_unicode=True)
+    text = dump_yaml(document)
     return load_source(parse_source(text.encode(), name))
 
 
@@ -205,26 +205,30 @@ def test_empty_sweep_takes_sweep_defaults() -> None:
 # --------------------------------------------------------------------------- known problems
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="yaml.safe_dump emits '1e3' and '0o17' plain (strings in YAML 1.1), which cavlc's YAML 1.2 reader "
-    "reads as numbers: to_document + safe_dump does not always load back; cavlc has no YAML 1.2 dumper",
-)
-def test_safe_dump_round_trip_of_number_like_names() -> None:
-    text = 'lane_changes: [{target_lane: 1}]\nsweep:\n  variants: [{name: "1e3"}, {name: "0o17"}]\n'
+def test_dump_round_trip_of_number_like_names() -> None:
+    """cavlc's dumper quotes strings that YAML 1.2 would read as numbers (yaml.safe_dump does not)."""
+    text = 'lane_changes: [{target_lane: 1}]\nsweep:\n  variants: [{name: "1e3"}, {name: "0o17"}, {name: "null"}]\n'
     first = load_source(parse_source(text.encode(), "numbers.yaml"))
     assert reload(to_document(first), "numbers.yaml") == first
+    plain = yaml.safe_dump(to_document(first), sort_keys=False)
+    assert "name: 1e3" in plain  # the trap this guards against
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a built-in profile outside narrowed limits is reported at 1:1 as cooperation.active, a field the "
-    "file does not hold, instead of at the limit that excludes it",
-)
-def test_builtin_profile_outside_the_limits_points_at_the_limit() -> None:
+def test_profiles_not_given_follow_the_limits_and_slack_weight() -> None:
+    """Narrowed limits narrow the built-in profiles (active: the full range, inactive: half)."""
+    text = "name: x\nlimits:\n  d_max: -4 m/s^2\nweights: {P: 7}\ncooperation: {inactive: {a_max: 1}}\n"
+    text += "lane_changes: [{target_lane: 1}]\n"
+    s = load_source(parse_source(text.encode(), "limits.yaml"))
+    assert s.profile("active").d_max_mps2 == -4.0 and s.profile("active").a_max_mps2 == 5.08
+    assert s.profile("inactive").d_max_mps2 == -2.0 and s.profile("inactive").a_max_mps2 == 1.0
+    assert {p.slack_weight for p in s.cooperation} == {7.0}
+
+
+def test_explicit_profile_outside_the_limits_points_at_the_profile() -> None:
     from cavlc.errors import ScenarioError
 
-    text = "name: x\nlimits:\n  d_max: -4 m/s^2\nlane_changes: [{target_lane: 1}]\n"
+    text = "name: x\nlimits:\n  d_max: -4 m/s^2\ncooperation:\n  active: {d_max: -5 m/s^2}\n"
+    text += "lane_changes: [{target_lane: 1}]\n"
     with pytest.raises(ScenarioError) as info:
         load_source(parse_source(text.encode(), "limits.yaml"))
-    assert [d.line for d in info.value.diagnostics] == [3]
+    assert [(d.line, d.path) for d in info.value.diagnostics] == [(5, "cooperation.active")]
