@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Literal, Protocol
 
 import numpy as np
@@ -152,6 +152,7 @@ class StepRecord:
     plan_x_m: FloatArray  # TCAV predicted positions, k = 1..Np
     plan_y_m: FloatArray
     end_x_m: float  # planned end point (nan while waiting)
+    chdv_plan_x_m: dict[str, FloatArray] = field(default_factory=dict)  # role -> applied MPC's x, k = 1..Np
 
 
 class Observer(Protocol):
@@ -401,7 +402,14 @@ class _Run:
                 f.profile,
                 other.state,
             )
+            out[near] = self._with_applied_input(out[near], c)
         return out
+
+    def _with_applied_input(self, pb: ChdvProblem, c: _Chdv) -> ChdvProblem:
+        """Give the MPC the input applied last step (``controller.jerk_from_applied_input``)."""
+        if self.sc.controller.jerk_from_applied_input and not math.isnan(c.a_prev):
+            return replace(pb, u_prev_mps2=c.a_prev)
+        return pb
 
     def _solve_near(
         self,
@@ -423,7 +431,7 @@ class _Run:
         sols = {}
         for near_role, far_role in (("FHDV1", "FHDV2"), ("PHDV1", "PHDV2")):
             f, n = chdvs[far_role], near[near_role]
-            pb = self.mpc.far_problem(far_role, f.profile, f.state, n.x_m, n.v_mps)
+            pb = self._with_applied_input(self.mpc.far_problem(far_role, f.profile, f.state, n.x_m, n.v_mps), f)
             sols[far_role] = self.mpc.solve(pb, self.solver, 0, 1, fallback=True)
             self._count(sols[far_role], out)
         return sols
@@ -570,11 +578,14 @@ class _Run:
             )
         return rows
 
-    def _record(self, rows: Sequence[VehicleRow], lc: int, phase: str, plan: TcavPlan) -> None:
+    def _record(
+        self, rows: Sequence[VehicleRow], lc: int, phase: str, plan: TcavPlan, sols: dict[str, ChdvSolution]
+    ) -> None:
         for r in rows:
             self.trace.append(r)
         end = plan.path.end_x_m if plan.path is not None else math.nan
-        self.obs.on_step(StepRecord(self.step, self.t, lc, phase, tuple(rows), plan.x_m, plan.y_m, end))
+        predicted = {r: s.x_m for r, s in sols.items()}
+        self.obs.on_step(StepRecord(self.step, self.t, lc, phase, tuple(rows), plan.x_m, plan.y_m, end, predicted))
 
     # ---- the run --------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -749,7 +760,7 @@ class _Run:
                 self._apply_events(sols[r], chdvs[r], out, j)
             tcav_a = max(plan.accel_mps2, -pose.v_mps / self.tau)
             rows = self._rows(j, phase, pose, tcav_a, tcav_status, origin, chdvs, sols)
-            self._record(rows, j, phase, plan)
+            self._record(rows, j, phase, plan, sols)
             for row in rows:
                 if row.role == "TCAV":
                     out.tcav_max_abs_jerk_mps3 = max(out.tcav_max_abs_jerk_mps3, abs(row.jerk))

@@ -119,6 +119,10 @@ class ChdvProblem:
     u_hi_mps2: FloatArray
     lane_bound_m: FloatArray | None = None  # same-lane rows s (x_k - c_k) <= 0, hard at every level
     secondary_bound_m: FloatArray | None = None  # far-side rows -s (x_k - e_k) <= 0, hard at every level
+    #: The input applied at the previous step [m/s^2]; when given, the jerk term also
+    #: penalises the first move, w_jerk (u_1 - u_prev)^2 (a deviation: eq. 12 stops
+    #: at the horizon's own differences; see docs/model.md).
+    u_prev_mps2: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,7 +168,7 @@ class ChdvMpc:
         self.d_max, self.a_max = scenario.limits.d_max_mps2, scenario.limits.a_max_mps2
         self.reachable_rows = c.reachable_velocity_rows
         self.k_t = self.tau * np.arange(1, self.Np + 1)
-        self._structures: dict[tuple[int, int, int, float, bool, bool], tuple[FloatArray, FloatArray]] = {}
+        self._structures: dict[tuple[int, int, int, float, bool, bool, bool], tuple[FloatArray, FloatArray]] = {}
 
     # ---- predictions -------------------------------------------------------------------------
     def predict(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -279,9 +283,9 @@ class ChdvMpc:
         return self.Nc if profile.velocity == "soft" else 0
 
     def _structure(
-        self, side: int, nv: int, npos: int, w_v: float, lane: bool, sec: bool
+        self, side: int, nv: int, npos: int, w_v: float, lane: bool, sec: bool, applied: bool = False
     ) -> tuple[FloatArray, FloatArray]:
-        key = (side, nv, npos, w_v, lane, sec)
+        key = (side, nv, npos, w_v, lane, sec, applied)
         cached = self._structures.get(key)
         if cached is not None:
             return cached
@@ -300,6 +304,8 @@ class ChdvMpc:
             G[:Np, Nc + nv :] = -np.eye(npos)
         P = np.zeros((n, n))
         P[:Nc, :Nc] = self.Huu
+        if applied:
+            P[0, 0] += 2.0 * self.w_jerk  # w_jerk (u_1 - u_prev)^2
         if nv:
             P[Nc : Nc + nv, Nc : Nc + nv] = 2.0 * w_v * np.eye(nv)
         if npos:
@@ -313,10 +319,14 @@ class ChdvMpc:
         npos = self.Np if level >= 2 else 0
         lane = pb.lane_bound_m is not None
         sec = pb.secondary_bound_m is not None
-        G, P = self._structure(pb.side, nv, npos, pb.profile.slack_weight, lane, sec)
+        applied = pb.u_prev_mps2 is not None and self.w_jerk > 0.0
+        G, P = self._structure(pb.side, nv, npos, pb.profile.slack_weight, lane, sec, applied)
         px, pv = self.MxX @ pb.x0, self.MxV @ pb.x0
         q = np.zeros(G.shape[1])
         q[: self.Nc] = 2.0 * self.Q * (self.Sx.T @ (px - pb.x_track_m) + self.Sv.T @ (pv - pb.v_track_mps))
+        if applied:
+            assert pb.u_prev_mps2 is not None
+            q[0] -= 2.0 * self.w_jerk * pb.u_prev_mps2
         parts = [pb.side * (pb.pos_bound_m - px), pb.side * (pb.vel_bound_mps - pv)]
         if pb.lane_bound_m is not None:
             parts.append(pb.side * (pb.lane_bound_m - px))
@@ -328,7 +338,7 @@ class ChdvMpc:
             lo = np.minimum(lo, hi)
         lb = np.concatenate([lo, np.zeros(nv + npos)])
         ub = np.concatenate([hi, np.full(nv + npos, np.inf)])
-        key = ("chdv", id(self), pb.side, nv, npos, pb.profile.slack_weight, lane, sec)
+        key = ("chdv", id(self), pb.side, nv, npos, pb.profile.slack_weight, lane, sec, applied)
         return QP(P=P, q=q, G=G, h=h, lb=lb, ub=ub, structure_key=key), nv, npos
 
     # ---- solve ---------------------------------------------------------------------------------

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from core_helpers import scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavlc.core.mpc import ChdvMpc, circle_separation, secondary_collision_bounds
-from cavlc.core.qp import QPSolver, constraint_residual
+from cavlc.core.qp import QP, QPSolver, constraint_residual
 
 SC = scenario()
 MPC = ChdvMpc(SC)
@@ -104,3 +105,37 @@ def test_relaxation_ladder_is_always_solvable_at_level_2() -> None:
     assert sol.level == 2
     assert [lvl for lvl, _ in sol.attempts] == [0, 1, 2]
     assert MPC.clearance(pb, sol.x_m) < 0.0
+
+
+@settings(max_examples=30, deadline=None)
+@given(u_prev=st.floats(-5.0, 5.0), gap=st.floats(8.0, 30.0))
+def test_applied_input_term_is_w_jerk_times_first_step_squared(u_prev: float, gap: float) -> None:
+    """With the previous input, the cost gains exactly w_jerk (u_1 - u_prev)^2 (up to a constant)."""
+    from dataclasses import replace
+
+    xT, vT, yT = tcav_prediction()
+    base = MPC.near_problem("FHDV1", SC.profile("active"), np.array([-gap, 30.0]), xT, vT, yT, 3.7)
+    qp0, _, _ = MPC.to_qp(base, 0)
+    qp1, _, _ = MPC.to_qp(replace(base, u_prev_mps2=u_prev), 0)
+    w = SC.weights.jerk
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = rng.normal(size=qp0.q.shape)
+
+        def cost(qp: QP, x: np.ndarray = x) -> float:
+            return float(0.5 * x @ qp.P @ x + qp.q @ x)
+
+        assert cost(qp1) - cost(qp0) == pytest.approx(w * (x[0] - u_prev) ** 2 - w * u_prev**2, abs=1e-9)
+
+
+def test_applied_input_pulls_the_first_input_towards_it() -> None:
+    from dataclasses import replace
+
+    xT, vT, yT = tcav_prediction()
+    pb = MPC.near_problem("FHDV1", SC.profile("active"), np.array([-20.0, 30.0]), xT, vT, yT, 3.7)
+    free = SOLVER.solve(MPC.to_qp(pb, 0)[0]).x
+    assert free is not None
+    u_prev = float(free[0]) - 3.0
+    held = SOLVER.solve(MPC.to_qp(replace(pb, u_prev_mps2=u_prev), 0)[0]).x
+    assert held is not None
+    assert abs(held[0] - u_prev) < abs(free[0] - u_prev)
