@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from cavlc.errors import CavlcError, ScenarioError
+
+if TYPE_CHECKING:
+    from cavlc.config import Scenario
 
 app = typer.Typer(
     name="cavlc",
@@ -81,6 +84,10 @@ def run(
         Path | None,
         typer.Option("--trace", help="Write the per-step table here: .csv or .parquet.", metavar="PATH"),
     ] = None,
+    sample: Annotated[
+        str | None,
+        typer.Option("--sample", help="Run one sample of a sweep file by its ID (e.g. c3-5.v1.s07).", metavar="ID"),
+    ] = None,
 ) -> None:
     """Run the closed-loop cooperative MPC on a scenario and print a summary per lane change.
 
@@ -99,6 +106,8 @@ def run(
         for d in exc.diagnostics:
             typer.echo(d.format(), err=True)
         raise typer.Exit(EXIT_BAD_INPUT) from None
+    if sample is not None:
+        scenario = _sample_of(scenario, sample)
 
     from cavlc.core.loop import run_scenario
     from cavlc.core.safety import check_trace
@@ -113,6 +122,24 @@ def run(
         write_trace(trace, {k: v.tolist() for k, v in columns.items()}, trace_metadata(scenario))
     summary = summary_dict(scenario, result, safety)
     typer.echo(json.dumps(summary, indent=2) if as_json else summary_table(summary))
+
+
+def _sample_of(scenario: Scenario, sample_id: str) -> Scenario:
+    """The scenario of one sample of a sweep (``run --sample``); exit 2 if there is no such sample."""
+    from cavlc.experiments.plan import SweepError, plan_sweep, sample_scenario
+
+    try:
+        plan = plan_sweep(scenario)
+        spec = plan.spec_by_id(sample_id)
+    except SweepError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    axes = ", ".join(f"{f} = {v:g}" for f, v in zip(plan.axis_fields, spec.axis_values, strict=True))
+    typer.echo(
+        f"sample {spec.id} (index {spec.index}): variant {spec.variant!r}, {axes or 'no grid'}, seed {spec.seed}",
+        err=True,
+    )
+    return sample_scenario(plan, spec)
 
 
 @app.command()
@@ -148,6 +175,99 @@ def check(
         typer.echo(f"  ... and {len(report.violations) - 50} more")
     if not report.ok:
         raise typer.Exit(1)
+
+
+def _load_sweep(sweep_file: Path) -> Scenario:
+    """A sweep file's scenario; exit 2 on bad input or a file without a sweep section."""
+    from cavlc.experiments.plan import SweepError, plan_sweep
+    from cavlc.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(sweep_file)
+        plan_sweep(scenario)
+    except ScenarioError as exc:
+        for d in exc.diagnostics:
+            typer.echo(d.format(), err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except SweepError as exc:
+        typer.echo(f"{sweep_file}: error: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    return scenario
+
+
+WorkersOption = Annotated[
+    int | None, typer.Option("--workers", "-j", help="Local worker processes (default: the CPUs; 1: in process).")
+]
+SchedulerOption = Annotated[
+    str | None,
+    typer.Option(
+        "--scheduler", help="Run on an existing Dask cluster at this address (tcp://host:8786).", metavar="ADDRESS"
+    ),
+]
+ResumeOption = Annotated[bool, typer.Option("--resume", help="Skip the samples already in the output directory.")]
+
+
+@app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP", help="A sweep file (YAML with a 'sweep' section).")],
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Results directory (default: results/NAME).", metavar="DIR")
+    ] = None,
+    resume: ResumeOption = False,
+) -> None:
+    """Run a Monte Carlo sweep: results.parquet, summary.json, figures and report.md in DIR.
+
+    Exit code 0 when done, 2 for bad input (also: DIR holds another sweep), 130 when interrupted
+    (the finished parts are kept; --resume completes them).
+    """
+    from cavlc.experiments.plan import SweepError, plan_sweep
+    from cavlc.experiments.session import sweep_and_report
+
+    scenario = _load_sweep(sweep_file)
+    plan = plan_sweep(scenario)
+    out = out or Path("results") / scenario.name
+    try:
+        sweep_and_report(plan, out, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo)
+    except SweepError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
+        raise typer.Exit(130) from None
+
+
+@app.command()
+def reproduce(
+    quick: Annotated[bool, typer.Option("--quick", help="A reduced grid and sample count (under a minute).")] = False,
+    out: Annotated[Path, typer.Option("--out", help="Output directory.", metavar="DIR")] = Path("results/reproduce"),
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    resume: ResumeOption = False,
+    scenarios: Annotated[
+        Path | None, typer.Option("--scenarios", help="Where the shipped sweeps are (default: the repository's).")
+    ] = None,
+) -> None:
+    """Run the paper's three sweeps (Figures 7, 9, 10) and report our numbers beside the paper's."""
+    from cavlc.experiments.plan import SweepError
+    from cavlc.experiments.session import reproduce as run_reproduction
+
+    where = scenarios or Path(__file__).resolve().parent.parent / "scenarios"
+    try:
+        run_reproduction(
+            out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo
+        )
+    except ScenarioError as exc:
+        for d in exc.diagnostics:
+            typer.echo(d.format(), err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except SweepError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
+        raise typer.Exit(130) from None
 
 
 @app.command()

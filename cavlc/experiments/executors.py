@@ -1,0 +1,260 @@
+"""Running a sweep's samples: in process, on a local process pool, or on a Dask cluster.
+
+:func:`run_sweep` is the driver. It expands the plan, skips what a resumed
+directory already holds, cuts the rest into batches, hands them to an
+executor and writes each finished batch as a Parquet part as soon as it
+arrives (memory stays flat: only the batches in flight are held). At the
+end it compacts the parts into ``results.parquet``.
+
+Executors yield finished batches in any order; the final file is ordered by
+sample index, and a row depends only on its sample, so results are the same
+bit for bit whatever the executor, the number of workers or the batches.
+
+- ``workers == 1``: in this process (debuggable, monkeypatchable).
+- ``workers > 1``: a ``concurrent.futures.ProcessPoolExecutor`` with spawned
+  processes; the plan goes to each worker once (initializer). Workers ignore
+  Ctrl-C; the parent stops them. If a worker process dies, the pool is
+  rebuilt and the unfinished batches are submitted again (up to
+  :data:`MAX_POOL_RESTARTS` times).
+- ``scheduler``: an existing Dask distributed cluster at that address
+  (``tcp://host:8786``); the plan is scattered to every worker once. Dask
+  itself re-runs the tasks of a worker that died. The workers must have
+  this version of cavlc installed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from cavlc.experiments.plan import SampleSpec, SweepError, SweepPlan
+from cavlc.experiments.results import ResultsDir, missing
+from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_process
+
+#: How many times a broken process pool is rebuilt before the sweep stops.
+MAX_POOL_RESTARTS = 3
+#: Batches in flight per worker (bounds memory and the work lost on interruption).
+IN_FLIGHT_PER_WORKER = 2
+
+
+class Progress(Protocol):
+    """What the driver tells about its progress."""
+
+    def start(self, total: int, done: int) -> None: ...
+
+    def advance(self, rows: Sequence[Row]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class NullProgress:
+    def start(self, total: int, done: int) -> None:
+        return None
+
+    def advance(self, rows: Sequence[Row]) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+@dataclass
+class SweepRun:
+    """What :func:`run_sweep` did."""
+
+    out: Path
+    total: int
+    skipped: int  # already in the directory (resume)
+    ran: int
+    errors: int
+    wall_time_s: float
+    executor: str
+    results: Any = field(repr=False, default=None)  # the compacted pyarrow Table
+
+
+Executor = Callable[[SweepPlan, list[list[SampleSpec]]], Iterator[list[Row]]]
+
+
+def default_workers() -> int:
+    """The number of CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def batch_size_for(n: int, workers: int) -> int:
+    """About 10 batches per worker, at most 64 samples a batch."""
+    return max(1, min(64, math.ceil(n / (workers * 10))))
+
+
+def batches_of(specs: Sequence[SampleSpec], size: int) -> list[list[SampleSpec]]:
+    return [list(specs[i : i + size]) for i in range(0, len(specs), size)]
+
+
+def run_sweep(
+    plan: SweepPlan,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: Progress | None = None,
+    batch_size: int | None = None,
+) -> SweepRun:
+    """Run every sample of ``plan`` not yet in ``out`` and compact the results."""
+    t0 = time.perf_counter()
+    progress = progress or NullProgress()
+    workers = default_workers() if workers is None else workers
+    if workers < 1:
+        raise SweepError(f"expected --workers >= 1, found {workers}")
+    results = ResultsDir(out, plan)
+    done = results.open(resume=resume)
+    todo = [plan.spec(i) for i in missing(plan, done)]
+    skipped = plan.n_samples - len(todo)
+    size = batch_size or batch_size_for(len(todo), workers)
+    batches = batches_of(todo, size)
+    executor: Executor
+    if scheduler is not None:
+        executor, name = _dask_executor(scheduler), f"dask {scheduler}"
+    elif workers == 1:
+        executor, name = _in_process, "in process"
+    else:
+        executor, name = _pool_executor(workers), f"{workers} processes"
+    errors = 0
+    progress.start(plan.n_samples, skipped)
+    try:
+        for rows in executor(plan, batches):
+            results.write_part(rows)
+            errors += sum(1 for r in rows if r.get("error") is not None)
+            progress.advance(rows)
+    finally:
+        progress.close()
+    table = results.compact()
+    return SweepRun(
+        out=out,
+        total=plan.n_samples,
+        skipped=skipped,
+        ran=len(todo),
+        errors=errors,
+        wall_time_s=time.perf_counter() - t0,
+        executor=name,
+        results=table,
+    )
+
+
+# --------------------------------------------------------------------------- executors
+
+
+def _in_process(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
+    for batch in batches:
+        yield run_batch(plan, batch)
+
+
+def _pool_executor(workers: int) -> Executor:
+    def execute(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
+        return _pool_run(plan, batches, workers)
+
+    return execute
+
+
+def _pool_run(plan: SweepPlan, batches: list[list[SampleSpec]], workers: int) -> Iterator[list[Row]]:
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    pending = list(range(len(batches)))  # batch numbers not yet finished, in order
+    restarts = 0
+    context = multiprocessing.get_context("spawn")
+    while pending:
+        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=init_process, initargs=(plan,))
+        queue = list(pending)
+        running: dict[Future[list[Row]], int] = {}
+        broken = False
+        try:
+            while queue or running:
+                while queue and len(running) < workers * IN_FLIGHT_PER_WORKER:
+                    b = queue.pop(0)
+                    running[pool.submit(run_batch_in_process, batches[b])] = b
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    b = running.pop(fut)
+                    try:
+                        rows = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        continue
+                    pending.remove(b)
+                    yield rows
+                if broken:
+                    break
+        finally:
+            _stop_pool(pool, kill=not broken and bool(running))
+        if broken:
+            restarts += 1
+            if restarts > MAX_POOL_RESTARTS:
+                raise SweepError(
+                    f"worker processes died {restarts} times; the finished parts are kept: "
+                    "run again with --resume to complete the sweep"
+                )
+
+
+def _stop_pool(pool: Any, *, kill: bool) -> None:
+    """Shut a pool down; with ``kill``, end its workers now (work in flight is lost)."""
+    processes = list(getattr(pool, "_processes", {}).values()) if kill else []
+    pool.shutdown(wait=not kill, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5)
+
+
+def _dask_executor(address: str) -> Executor:
+    def execute(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
+        return _dask_run(plan, batches, address)
+
+    return execute
+
+
+def _dask_run(plan: SweepPlan, batches: list[list[SampleSpec]], address: str) -> Iterator[list[Row]]:
+    try:
+        import distributed
+        from distributed.scheduler import KilledWorker
+    except ImportError:  # pragma: no cover - a dependency
+        raise SweepError("expected dask[distributed] to be installed for --scheduler, found it missing") from None
+    try:
+        dd: Any = distributed  # untyped library
+        client = dd.Client(address, timeout=10, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise SweepError(f"expected a Dask scheduler at {address}, found none: {exc}") from None
+    try:
+        n_workers = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
+        remote_plan = client.scatter(plan, broadcast=True)
+        queue = list(range(len(batches)))
+        n_first = min(len(queue), n_workers * IN_FLIGHT_PER_WORKER)
+        first = [client.submit(run_batch, remote_plan, batches[b], pure=False) for b in queue[:n_first]]
+        del queue[:n_first]
+        if not first:
+            return
+        with client.as_current():  # as_completed looks the client up
+            futures = dd.as_completed(first)
+        for fut in futures:
+            try:
+                rows: list[Row] = fut.result()
+            except KilledWorker as exc:
+                raise SweepError(
+                    f"Dask workers died running a batch ({exc}); the finished parts are kept: "
+                    "run again with --resume to complete the sweep"
+                ) from None
+            fut.release()
+            if queue:
+                futures.add(client.submit(run_batch, remote_plan, batches[queue.pop(0)], pure=False))
+            yield rows
+    finally:
+        client.close()

@@ -1,0 +1,308 @@
+"""A sweep's summary (``summary.json``, ``cells.json``), figures and ``report.md``;
+and the reproduction of the paper's headline numbers from the three shipped sweeps.
+
+Everything here reads ``results.parquet`` only, so a report can be rebuilt
+from a results directory at any time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cavlc.config import Scenario
+from cavlc.experiments.plan import SweepPlan, plan_sweep, with_reduced_grid
+from cavlc.experiments.results import read_results, sweep_hash
+from cavlc.experiments.stats import (
+    TIME_LIMIT_S,
+    CellStats,
+    Rate,
+    VariantSummary,
+    cell_stats,
+    columns_of,
+    variant_summaries,
+)
+
+MPS_PER_MPH = 0.44704
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    plan: SweepPlan
+    cells: list[CellStats]
+    variants: list[VariantSummary]
+    errors: int
+    collisions: int
+    figures: list[Path]
+
+    def variant(self, name: str) -> VariantSummary:
+        return next(v for v in self.variants if v.variant == name)
+
+
+def _json(obj: Any) -> Any:
+    """JSON-ready: NaN -> null, tuples -> lists, dataclass dicts as they are."""
+    if isinstance(obj, float):
+        return None if math.isnan(obj) else obj
+    if isinstance(obj, dict):
+        return {str(k): _json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json(v) for v in obj]
+    return obj
+
+
+def _mph(path: str, values: Sequence[float]) -> str:
+    if path.startswith("traffic.speed"):
+        return ", ".join(f"{v / MPS_PER_MPH:g}" for v in values) + " mph"
+    return ", ".join(f"{v:g}" for v in values)
+
+
+def grid_text(plan: SweepPlan) -> str:
+    axes = "; ".join(f"`{a.field}` = {_mph(a.field, a.values)}" for a in plan.sweep.axes) or "no grid axes"
+    return (
+        f"{axes}; {plan.n_cells} cell(s) x {plan.n_variants} variant(s) x {plan.sweep.samples} sample(s) "
+        f"= {plan.n_samples} runs (sweep seed {plan.sweep.seed})"
+    )
+
+
+def summarize_sweep(
+    out: Path, plan: SweepPlan, *, figures: bool = True, run_info: dict[str, Any] | None = None
+) -> SweepSummary:
+    """Read ``out/results.parquet``; write ``summary.json``, ``cells.json``, figures and ``report.md``."""
+    table, axes = read_results(out / "results.parquet")
+    cols = columns_of(table)
+    max_time = plan.base.timing.max_time_s
+    cells = cell_stats(cols, axes, max_time)
+    names = [v.name for v in plan.sweep.variants]
+    variants = variant_summaries(cols, cells, names)
+    errors = sum(1 for e in cols["error"] if e is not None)
+    collisions = sum(v.collisions for v in variants)
+    paths: list[Path] = []
+    if figures and table.num_rows:
+        from cavlc.experiments.figures import sweep_figures
+
+        values = [a.values for a in plan.sweep.axes]
+        paths = sweep_figures(out, cells, variants, axes, values, max_time)
+    summary = SweepSummary(plan, cells, variants, errors, collisions, paths)
+    doc = {
+        "sweep": plan.base.name,
+        "sweep_hash": sweep_hash(plan.base),
+        "grid": {a.field: list(a.values) for a in plan.sweep.axes},
+        "samples_per_cell": plan.sweep.samples,
+        "runs": plan.n_samples,
+        "rows": table.num_rows,
+        "errors": errors,
+        "collisions": collisions,
+        "time_limit_s": TIME_LIMIT_S,
+        "failed_sample_time_s": max_time,
+        "variants": {v.variant: v.as_dict() for v in variants},
+        "run": run_info or {},
+    }
+    (out / "summary.json").write_text(json.dumps(_json(doc), indent=2) + "\n")
+    (out / "cells.json").write_text(json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
+    (out / "report.md").write_text(sweep_report(summary))
+    return summary
+
+
+def _pct(r: Rate) -> str:
+    if r.rate is None:
+        return "n/a"
+    return f"{100 * r.rate:.1f}% [{100 * r.lo:.1f}, {100 * r.hi:.1f}] (n={r.n})"
+
+
+def _variant_table(summary: SweepSummary) -> list[str]:
+    lines = [
+        "| variant | feasible first try | feasible within wait | completed | samples > 10 s or failed "
+        "| cells mean > 10 s | mean total time [s] | collisions | errors |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in summary.variants:
+        t = v.mean_total_time_s
+        mt = "n/a" if t.mean is None else f"{t.mean:.2f} ± {t.std or 0:.2f} (n={t.n})"
+        lines.append(
+            f"| {v.variant} | {_pct(v.feasible_first_try)} | {_pct(v.feasible_within_wait)} | {_pct(v.completed)} "
+            f"| {_pct(v.samples_over_10s_or_failed)} | {_pct(v.cells_over_10s)} | {mt} | {v.collisions} "
+            f"| {v.errors} |"
+        )
+    return lines
+
+
+def sweep_report(summary: SweepSummary, *, heading: str = "#", prefix: str = "") -> str:
+    """Markdown of one sweep; figures are linked as ``prefix + file name``."""
+    plan = summary.plan
+    lines = [
+        f"{heading} Sweep `{plan.base.name}`",
+        "",
+        *([plan.base.description, ""] if plan.base.description else []),
+        f"Grid: {grid_text(plan)}. Rates are shares of samples with Wilson 95% intervals; a sample "
+        f"that did not complete counts as {plan.base.timing.max_time_s:g} s (the time limit) in a cell's "
+        f"mean total time. Collisions: safety violations found by the independent trace check.",
+        "",
+        *_variant_table(summary),
+        "",
+    ]
+    for p in summary.figures:
+        if p.suffix == ".png":
+            lines += [f"![{p.stem}]({prefix}{p.name})", f"([SVG]({prefix}{p.stem}.svg))", ""]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- reproduction
+
+#: The three shipped sweeps and where their results go under the reproduce directory.
+SWEEPS = (("fig7", "fig7_feasibility.yaml"), ("fig9", "fig9_bilane.yaml"), ("fig10", "fig10_location.yaml"))
+
+#: The reduced grid of ``cavlc reproduce --quick`` (documented in docs/experiments.md).
+QUICK_MEANS_MPH = (50.0, 60.0, 70.0, 80.0)
+QUICK_STDS_MPH = (1.0, 3.0, 5.0, 8.0)
+QUICK_SAMPLES = 10
+
+#: The paper's numbers (docs: /work/shared/design/model.md, "What the paper reports").
+PAPER: dict[str, dict[str, float | None]] = {
+    "feasibility": {"0%": 0.35, "50% FHDV": 0.59, "50% PHDV": 0.77, "100%": 0.94},
+    "bilane_share_over_10s": {"0/0": 0.56, "50/50": 0.42, "50/100": 0.33, "100/100": None},
+    "location_share_within_10s": {"near": 0.67, "far": 0.56},
+}
+
+
+def quick(scenario: Scenario) -> Scenario:
+    """The reduced grid and sample count of ``--quick``."""
+    return with_reduced_grid(
+        scenario,
+        values={
+            "traffic.speed_mean": tuple(v * MPS_PER_MPH for v in QUICK_MEANS_MPH),
+            "traffic.speed_std": tuple(v * MPS_PER_MPH for v in QUICK_STDS_MPH),
+        },
+        samples=QUICK_SAMPLES,
+    )
+
+
+def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSummary) -> dict[str, Any]:
+    """The ``summary.json`` of ``cavlc reproduce`` (every rate a fraction 0..1)."""
+
+    def pick(
+        s: SweepSummary, names: Sequence[str], get: Callable[[VariantSummary], Rate]
+    ) -> tuple[dict[str, Any], ...]:
+        rates = {n: get(s.variant(n)) for n in names}
+        return (
+            {n: r.rate for n, r in rates.items()},
+            {n: [r.lo, r.hi] for n, r in rates.items()},
+            {n: r.n for n, r in rates.items()},
+        )
+
+    feas, feas_ci, feas_n = pick(fig7, list(PAPER["feasibility"]), lambda v: v.feasible_within_wait)
+    first, first_ci, _ = pick(fig7, list(PAPER["feasibility"]), lambda v: v.feasible_first_try)
+    bil, bil_ci, bil_n = pick(fig9, list(PAPER["bilane_share_over_10s"]), lambda v: v.samples_over_10s_or_failed)
+    bil_cells, bil_cells_ci, _ = pick(fig9, list(PAPER["bilane_share_over_10s"]), lambda v: v.cells_over_10s)
+    loc, loc_ci, loc_n = pick(fig10, list(PAPER["location_share_within_10s"]), lambda v: v.samples_within_10s)
+    loc_cells = {n: _complement(fig10.variant(n).cells_over_10s.rate) for n in PAPER["location_share_within_10s"]}
+    return {
+        "feasibility": feas,
+        "bilane_share_over_10s": bil,
+        "location_share_within_10s": loc,
+        "collisions": fig7.collisions + fig9.collisions + fig10.collisions,
+        "intervals": {
+            "feasibility": feas_ci,
+            "bilane_share_over_10s": bil_ci,
+            "location_share_within_10s": loc_ci,
+        },
+        "n": {"feasibility": feas_n, "bilane_share_over_10s": bil_n, "location_share_within_10s": loc_n},
+        "feasibility_first_try": first,
+        "feasibility_first_try_intervals": first_ci,
+        "bilane_share_of_cells_over_10s": bil_cells,
+        "bilane_share_of_cells_over_10s_intervals": bil_cells_ci,
+        "location_share_of_cells_within_10s": loc_cells,
+        "errors": fig7.errors + fig9.errors + fig10.errors,
+        "paper": PAPER,
+        "calibrated": [],
+        "definitions": {
+            "feasibility": "share of samples whose lane change became feasible within the waiting limit "
+            "(first-try feasibility beside it)",
+            "bilane_share_over_10s": "share of samples whose bi-lane total time > 10 s or that did not complete",
+            "location_share_within_10s": "share of samples that completed with total time <= 10 s",
+            "collisions": "safety violations (overlap, buffer contact, hard gaps) found by the independent "
+            "trace check, over every sample of the three sweeps",
+        },
+        "grids": {s.plan.base.name: grid_text(s.plan) for s in (fig7, fig9, fig10)},
+    }
+
+
+def _complement(x: float | None) -> float | None:
+    return None if x is None else 1.0 - x
+
+
+def _cmp(ours: float | None, ci: Sequence[float], paper: float | None) -> str:
+    o = "n/a" if ours is None else f"{ours:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+    p = "—" if paper is None else f"{paper:.2f}"
+    d = "" if ours is None or paper is None else f"{ours - paper:+.2f}"
+    return f"{p} | {o} | {d}"
+
+
+def reproduction_report(
+    doc: dict[str, Any], sweeps: Sequence[tuple[str, SweepSummary]], *, quick_run: bool, wall_time_s: float
+) -> str:
+    lines = [
+        "# Reproduction of Du et al. (TRB 2021): our numbers beside the paper's",
+        "",
+        "**The model is not calibrated yet.** Every parameter the paper leaves open (the inactive input range,",
+        "the headway policy, the TCAV's acceleration during the manoeuvre, the waiting limit's reading, ...) has",
+        "its documented default (`docs/model.md`); none was tuned to the paper's numbers. "
+        "**Calibrated numbers: none** — every row below is a comparison, not a fit.",
+        "",
+        ("This is a **quick** run on a reduced grid (" if quick_run else "This is a full run (")
+        + (
+            f"mean {', '.join(f'{v:g}' for v in QUICK_MEANS_MPH)} mph x std "
+            f"{', '.join(f'{v:g}' for v in QUICK_STDS_MPH)} mph, {QUICK_SAMPLES} samples a cell): "
+            "its intervals are wide and its numbers indicative only."
+            if quick_run
+            else "the shipped sweeps' grids and sample counts)."
+        ),
+        f" Wall time: {wall_time_s:.1f} s.",
+        "",
+        "Grids:",
+        "",
+        *(f"- `{name}`: {text}" for name, text in doc["grids"].items()),
+        "",
+        'Intervals are Wilson 95% intervals over samples. The paper\'s "cases" are cells of its grid, whose',
+        "range it does not give; shares of cells are in each sweep's report.",
+        "",
+        "| quantity | paper | ours [95% CI] | ours - paper |",
+        "| --- | --- | --- | --- |",
+    ]
+    labels = {
+        "feasibility": "feasibility (within the wait), {}",
+        "bilane_share_over_10s": "bi-lane, share > 10 s or failed, {}",
+        "location_share_within_10s": "location, share completed within 10 s, {}",
+    }
+    for key, label in labels.items():
+        for name, paper in PAPER[key].items():
+            lines.append(f"| {label.format(name)} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
+    lines += [
+        f"| collisions (safety violations) | 0 (claimed) | {doc['collisions']} | |",
+        "",
+        "The paper's bi-lane 50/100 number is its share *within* 10 s (67%), shown here as 1 - 0.67 = 0.33 over 10 s;",
+        'for 100/100 it reports only "little further gain".',
+        "",
+        "First-try feasibility (no waiting-adjusting): "
+        + ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} n/a" for k, v in doc["feasibility_first_try"].items())
+        + ".",
+        "",
+        f"Errors (samples where the model raised): {doc['errors']}.",
+        "",
+    ]
+    for name, s in sweeps:
+        lines.append(sweep_report(s, heading="##", prefix=f"{name}/"))
+    return "\n".join(lines) + "\n"
+
+
+def plans_for_reproduction(scenarios_dir: Path, *, quick_run: bool) -> list[tuple[str, SweepPlan]]:
+    from cavlc.scenario import load_scenario
+
+    out = []
+    for name, file in SWEEPS:
+        s = load_scenario(scenarios_dir / file)
+        out.append((name, plan_sweep(quick(s) if quick_run else s)))
+    return out

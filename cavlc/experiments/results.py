@@ -1,0 +1,248 @@
+"""A sweep's results directory: identity, streamed Parquet parts, resume, compaction.
+
+Layout of ``DIR``::
+
+    sweep.json            identity of the sweep (hash of its loaded scenario) and its size
+    parts/part-NNNNN.parquet   one file per finished batch, written atomically (temp + rename)
+    results.parquet       all rows, ordered by sample index (written at the end)
+
+A part either exists whole or not at all, so an interrupted sweep loses at
+most the batches in flight; :func:`done_indices` tells a resumed sweep what
+to skip. :func:`compact` reads the parts, orders the rows by ``index``
+(dropping duplicates, which can only be identical re-runs) and writes
+``results.parquet`` with fixed row groups and no timestamps, so that its
+table is the same whatever the executor, the batches or the interruptions.
+
+Columns (SI units; null where a value does not apply):
+
+=========================  ==========================================================
+``index``                  global sample index (see :mod:`cavlc.experiments.plan`)
+``id``                     sample ID, e.g. ``c3-5.v1.s07`` (``cavlc run SWEEP --sample ID``)
+``cell``                   index along each grid axis
+*axis path*                one column per axis, named by its path (``traffic.speed_mean``), SI
+``variant``                variant name; ``variant_index``, ``sample``, ``seed`` (traffic.seed)
+``status``                 ``completed``, ``failed`` (never feasible within the wait),
+                           ``aborted``, ``not_attempted``, or ``error`` (exception, see ``error``)
+``reason``                 why the first unfinished lane change did not complete
+``feasible_first_try``     every lane change was feasible at its first check
+``feasible_within_wait``   every lane change became feasible within its waiting limit
+``completed`` / ``failed`` the whole sequence completed / did not
+``lc_*``                   per lane change: status, feasibility, waited [s], duration [s]
+``waiting_time_s``         total waiting-adjusting time [s]
+``total_time_s``           time from t = 0 to the end of the last lane change [s]; null if not completed
+``over_10s_or_failed``     ``total_time_s > 10`` or not completed
+``min_center_distance_m``  smallest TCAV-CHDV centre distance over the run [m]
+``max_abs_jerk_mps3``      largest CHDV |jerk| [m/s^3]; ``tcav_max_abs_jerk_mps3`` the TCAV's
+``solver_failures``        QPs without a solution (``qp_failed``); also ``qp_solved``,
+                           ``relaxations``, ``fallbacks``
+``safety_violations``      violations found by :func:`cavlc.core.safety.check_trace`
+                           (``overlaps``, ``buffer_contacts``, ``gap_violations`` by kind)
+``error``                  the exception text of an error row
+=========================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from cavlc.config import Scenario
+from cavlc.experiments.plan import SweepError, SweepPlan
+from cavlc.experiments.worker import Row
+
+FORMAT_VERSION = 1
+ROW_GROUP = 4096
+_PART = re.compile(r"^part-(\d+)\.parquet$")
+
+
+def results_schema(axis_fields: Sequence[str]) -> pa.Schema:
+    """The Parquet schema of a sweep's rows (see the module docstring)."""
+    i64, f64, s, b = pa.int64(), pa.float64(), pa.string(), pa.bool_()
+    fields = [
+        ("index", i64),
+        ("id", s),
+        ("cell", pa.list_(i64)),
+        *((name, f64) for name in axis_fields),
+        ("variant", s),
+        ("variant_index", i64),
+        ("sample", i64),
+        ("seed", i64),
+        ("status", s),
+        ("reason", s),
+        ("feasible_first_try", b),
+        ("feasible_within_wait", b),
+        ("completed", b),
+        ("failed", b),
+        ("lane_changes", i64),
+        ("lc_status", pa.list_(s)),
+        ("lc_feasible_first_try", pa.list_(b)),
+        ("lc_feasible_within_wait", pa.list_(b)),
+        ("lc_waited_s", pa.list_(f64)),
+        ("lc_duration_s", pa.list_(f64)),
+        ("waiting_time_s", f64),
+        ("total_time_s", f64),
+        ("over_10s_or_failed", b),
+        ("sim_time_s", f64),
+        ("steps", i64),
+        ("min_center_distance_m", f64),
+        ("max_abs_jerk_mps3", f64),
+        ("tcav_max_abs_jerk_mps3", f64),
+        ("qp_solved", i64),
+        ("solver_failures", i64),
+        ("relaxations", i64),
+        ("fallbacks", i64),
+        ("safety_violations", i64),
+        ("overlaps", i64),
+        ("buffer_contacts", i64),
+        ("gap_violations", i64),
+        ("error", s),
+    ]
+    meta = {b"cavlc.axes": json.dumps(list(axis_fields)).encode()}
+    return pa.schema([pa.field(n, t) for n, t in fields], metadata=meta)
+
+
+def rows_to_table(rows: Sequence[Row], schema: pa.Schema) -> pa.Table:
+    """Rows (mappings) -> a table of ``schema``; missing keys are null."""
+    return pa.Table.from_pylist([dict(r) for r in rows], schema=schema)
+
+
+# --------------------------------------------------------------------------- identity
+
+
+def sweep_hash(scenario: Scenario) -> str:
+    """SHA-256 of the loaded sweep scenario (its SI document, keys sorted)."""
+    from cavlc.scenario import to_document
+
+    text = json.dumps(to_document(scenario), sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class ResultsDir:
+    """The results directory of one sweep (see the module docstring)."""
+
+    def __init__(self, path: Path, plan: SweepPlan) -> None:
+        self.path = path
+        self.plan = plan
+        self.parts = path / "parts"
+        self.schema = results_schema(plan.axis_fields)
+        self.identity = {
+            "format": FORMAT_VERSION,
+            "sweep": plan.base.name,
+            "sweep_hash": sweep_hash(plan.base),
+            "samples": plan.n_samples,
+            "axes": list(plan.axis_fields),
+            "shape": list(plan.shape),
+            "variants": [v.name for v in plan.sweep.variants],
+        }
+        self._next_part = 0
+
+    @property
+    def results_file(self) -> Path:
+        return self.path / "results.parquet"
+
+    def open(self, *, resume: bool) -> set[int]:
+        """Prepare the directory; return the indices already done (empty unless ``resume``).
+
+        A directory holding another sweep's results is an error, and so is one
+        holding this sweep's results without ``resume``.
+        """
+        meta = self.path / "sweep.json"
+        if meta.exists():
+            try:
+                found = json.loads(meta.read_text())
+            except (OSError, ValueError) as exc:
+                raise SweepError(f"{meta}: expected a sweep identity (JSON), found an unreadable file: {exc}") from None
+            if found.get("sweep_hash") != self.identity["sweep_hash"]:
+                raise SweepError(
+                    f"{self.path}: expected results of sweep {self.identity['sweep']!r} "
+                    f"(hash {str(self.identity['sweep_hash'])[:12]}), found results of sweep "
+                    f"{found.get('sweep')!r} (hash {str(found.get('sweep_hash'))[:12]}); "
+                    "use another --out directory"
+                )
+            if not resume and (self._part_files() or self.results_file.exists()):
+                raise SweepError(
+                    f"{self.path}: expected an empty results directory, found results of this sweep; "
+                    "pass --resume to complete them, or use another --out directory"
+                )
+        elif resume and self._part_files():
+            raise SweepError(f"{self.path}: expected sweep.json beside the parts to resume, found none")
+        self.parts.mkdir(parents=True, exist_ok=True)
+        for stale in self.parts.glob(".part-*.tmp"):  # a part being written when a run was killed
+            stale.unlink(missing_ok=True)
+        _atomic_write_text(meta, json.dumps(self.identity, indent=2) + "\n")
+        files = self._part_files()
+        self._next_part = 1 + max((int(_PART.match(f.name)[1]) for f in files), default=-1)  # type: ignore[index]
+        if not resume:
+            return set()
+        done: set[int] = set()
+        for f in files:
+            done.update(pq.read_table(f, columns=["index"]).column("index").to_pylist())
+        return done
+
+    def _part_files(self) -> list[Path]:
+        if not self.parts.is_dir():
+            return []
+        return sorted(p for p in self.parts.iterdir() if _PART.match(p.name))
+
+    def write_part(self, rows: Sequence[Row]) -> Path:
+        """Write one batch's rows as the next part, atomically."""
+        table = rows_to_table(sorted(rows, key=lambda r: int(r["index"])), self.schema)
+        target = self.parts / f"part-{self._next_part:05d}.parquet"
+        self._next_part += 1
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, target)
+        return target
+
+    def compact(self) -> pa.Table:
+        """Assemble every part into ``results.parquet`` (ordered by index); return its table."""
+        tables = [pq.read_table(f, schema=self.schema) for f in self._part_files()]
+        table = pa.concat_tables(tables) if tables else self.schema.empty_table()
+        table = table.sort_by("index")
+        index = table.column("index").to_pylist()
+        keep = [i for i, x in enumerate(index) if i == 0 or x != index[i - 1]]
+        if len(keep) != len(index):
+            table = table.take(keep)
+        table = table.replace_schema_metadata(self.schema.metadata)
+        write_table(self.results_file, table)
+        return table
+
+
+def write_table(path: Path, table: pa.Table) -> None:
+    """Write ``table`` deterministically and atomically (temp + rename)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    pq.write_table(table, tmp, row_group_size=ROW_GROUP, compression="zstd")
+    os.replace(tmp, path)
+
+
+def read_results(path: Path) -> tuple[pa.Table, list[str]]:
+    """A ``results.parquet`` and its axis fields."""
+    table = pq.read_table(path)
+    meta = table.schema.metadata or {}
+    axes = json.loads(meta.get(b"cavlc.axes", b"[]"))
+    return table, [str(a) for a in axes]
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def missing(plan: SweepPlan, done: Iterable[int]) -> list[int]:
+    """Indices of the plan not in ``done``, in order."""
+    seen = set(done)
+    return [i for i in range(plan.n_samples) if i not in seen]
+
+
+def identity_of(scenario: Scenario) -> dict[str, Any]:
+    """The identity ``sweep.json`` records (for reports)."""
+    return {"sweep": scenario.name, "sweep_hash": sweep_hash(scenario)}

@@ -1,0 +1,126 @@
+"""One sample -> one result row. Importable by process-pool and Dask workers.
+
+A row is a flat mapping of plain Python values (see
+:data:`cavlc.experiments.results.SCHEMA` for the columns and their
+meaning). Nothing in a row depends on where or when the sample ran (no wall
+time, no host), so that results are the same bit for bit whatever the
+executor. Missing numbers are ``None`` (Parquet null), never NaN.
+
+An exception raised by the model is caught here and becomes an *error row*:
+its coordinates, ``status = "error"``, the exception text in ``error`` and
+null outcomes; the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from cavlc.core.loop import RunResult, run_scenario
+from cavlc.core.safety import check_trace
+from cavlc.experiments.plan import SampleSpec, SweepPlan, sample_scenario
+
+Row = dict[str, Any]
+
+
+def _num(x: float) -> float | None:
+    return None if math.isnan(x) else float(x)
+
+
+def coordinates(plan: SweepPlan, spec: SampleSpec) -> Row:
+    """The columns that say which sample a row is."""
+    row: Row = {
+        "index": spec.index,
+        "id": spec.id,
+        "cell": list(spec.cell),
+        "variant": spec.variant,
+        "variant_index": spec.variant_index,
+        "sample": spec.sample,
+        "seed": spec.seed,
+    }
+    for name, value in zip(plan.axis_fields, spec.axis_values, strict=True):
+        row[name] = float(value)
+    return row
+
+
+def outcome_columns(result: RunResult, violations: dict[str, int]) -> Row:
+    """The outcome columns of a finished run (see the column docs in :mod:`results`)."""
+    oc = result.outcomes
+    attempted = [o for o in oc if o.status != "not_attempted"]
+    completed = bool(oc) and all(o.status == "completed" for o in oc)
+    first_bad = next((o for o in oc if o.status != "completed"), None)
+    distances = [d for o in oc for d in o.min_center_distance_m.values() if not math.isnan(d)]
+    total = oc[-1].end_t_s if completed else math.nan
+    return {
+        "status": "completed" if completed else (first_bad.status if first_bad else "completed"),
+        "reason": "" if first_bad is None else (first_bad.reason or first_bad.status),
+        "feasible_first_try": bool(oc) and all(o.feasible_first_try for o in oc),
+        "feasible_within_wait": bool(oc) and all(o.became_feasible for o in oc),
+        "completed": completed,
+        "failed": not completed,
+        "lane_changes": len(oc),
+        "lc_status": [o.status for o in oc],
+        "lc_feasible_first_try": [o.feasible_first_try for o in oc],
+        "lc_feasible_within_wait": [o.became_feasible for o in oc],
+        "lc_waited_s": [float(o.waited_s) for o in oc],
+        "lc_duration_s": [_num(o.duration_s) for o in oc],
+        "waiting_time_s": float(sum(o.waited_s for o in attempted)),
+        "total_time_s": _num(total),
+        "over_10s_or_failed": (not completed) or total > 10.0,
+        "sim_time_s": float(result.end_t_s),
+        "steps": int(result.steps),
+        "min_center_distance_m": min(distances) if distances else None,
+        "max_abs_jerk_mps3": max((float(o.max_abs_jerk_mps3) for o in oc), default=None),
+        "tcav_max_abs_jerk_mps3": max((float(o.tcav_max_abs_jerk_mps3) for o in oc), default=None),
+        "qp_solved": sum(o.qp_solved for o in oc),
+        "solver_failures": sum(o.qp_failed for o in oc),
+        "relaxations": sum(o.relaxations for o in oc),
+        "fallbacks": sum(o.fallbacks for o in oc),
+        "safety_violations": sum(violations.values()),
+        "overlaps": violations.get("overlap", 0),
+        "buffer_contacts": violations.get("buffer_contact", 0),
+        "gap_violations": violations.get("gap_l1", 0) + violations.get("gap_l2", 0),
+        "error": None,
+    }
+
+
+def run_sample(plan: SweepPlan, spec: SampleSpec) -> Row:
+    """Run one sample and check its trace; an exception becomes an error row."""
+    row = coordinates(plan, spec)
+    try:
+        scenario = sample_scenario(plan, spec)
+        result = run_scenario(scenario)
+        report = check_trace(result.trace_columns(), scenario)
+        kinds: dict[str, int] = {}
+        for v in report.violations:
+            kinds[v.kind] = kinds.get(v.kind, 0) + 1
+        row.update(outcome_columns(result, kinds))
+    except Exception as exc:  # the model failed on this sample: record it, go on
+        row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}"})
+    return row
+
+
+def run_batch(plan: SweepPlan, specs: Sequence[SampleSpec]) -> list[Row]:
+    """Run samples one after the other (the unit of work sent to a worker)."""
+    return [run_sample(plan, spec) for spec in specs]
+
+
+# Process-pool workers receive the plan once, through the pool's initializer.
+_PLAN: SweepPlan | None = None
+
+
+def init_process(plan: SweepPlan) -> None:
+    """Pool initializer: keep the plan, and leave Ctrl-C to the parent process."""
+    import signal
+
+    global _PLAN
+    _PLAN = plan
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def run_batch_in_process(specs: Sequence[SampleSpec]) -> list[Row]:
+    """A batch in a process-pool worker set up by :func:`init_process`."""
+    if _PLAN is None:  # pragma: no cover - a pool without its initializer
+        raise RuntimeError("run_batch_in_process: the worker has no plan (init_process was not called)")
+    return run_batch(_PLAN, specs)
