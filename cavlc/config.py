@@ -282,6 +282,8 @@ class Sweep:
 
     samples: int = 30  # per (cell, variant)
     seed: int = 0
+    # variants of a cell share each sample's initial states (common random numbers)
+    paired_variants: bool = True
     axes: tuple[SweepAxis, ...] = field(default=(), metadata=_key("grid"))
     variants: tuple[Variant, ...] = (Variant(name="base"),)
     report: tuple[str, ...] = OUTCOMES

@@ -74,14 +74,19 @@ def test_expansion_ids_and_seeds(sweep_file: Path) -> None:
     assert len(specs) == plan.n_samples == 2 * 1 * 2 * 20
     assert [s.index for s in specs] == list(range(plan.n_samples))
     assert len({s.id for s in specs}) == len(specs)
-    assert len({s.seed for s in specs}) == len(specs), "seeds must be distinct per sample"
+    # paired variants (the default): a cell's variants share each sample's seed, nothing else does
+    by_variant = {(s.cell, s.sample): set() for s in specs}
+    for s in specs:
+        by_variant[(s.cell, s.sample)].add(s.seed)
+    assert all(len(seeds) == 1 for seeds in by_variant.values())
+    assert len({s.seed for s in specs}) == len(specs) // 2
     assert specs[0].id == "c0-0.v0.s00" and specs[-1].id == "c1-0.v1.s19"
     for s in specs[::7]:
         assert plan.spec(s.index) == s == plan.spec_by_id(s.id)
     # stable: the documented derivation, independent of the code under test
-    ss = np.random.SeedSequence(entropy=11, spawn_key=(1, 0, 1, 3))
+    ss = np.random.SeedSequence(entropy=11, spawn_key=(1, 0, 3))
     assert plan.spec_by_id("c1-0.v1.s03").seed == int(ss.generate_state(1, np.uint64)[0]) >> 1
-    assert sample_seed(11, (1, 0), 1, 3) == plan.spec_by_id("c1-0.v1.s03").seed
+    assert sample_seed(11, (1, 0), None, 3) == plan.spec_by_id("c1-0.v1.s03").seed
     # the sample's scenario: axis values, overrides and seed applied
     sc = sample_scenario(plan, plan.spec_by_id("c1-0.v1.s03"))
     assert sc.sweep is None and sc.traffic.seed == plan.spec_by_id("c1-0.v1.s03").seed
@@ -174,9 +179,11 @@ def test_a_failing_sample_becomes_an_error_row(
     plan = plan_sweep(load_scenario(sweep_file))
     bad_seed = plan.spec(5).seed
     real = worker.run_scenario
+    failed: list[int] = []  # paired variants share seeds: fail only the first run with it (sample 5, in process)
 
     def flaky(scenario: object) -> object:
-        if scenario.traffic.seed == bad_seed:  # type: ignore[attr-defined]
+        if scenario.traffic.seed == bad_seed and not failed:  # type: ignore[attr-defined]
+            failed.append(1)
             raise FloatingPointError("injected failure")
         return real(scenario)  # type: ignore[arg-type]
 

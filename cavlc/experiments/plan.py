@@ -10,8 +10,10 @@ Order: the global ``index`` runs over cells in row-major order of the axes
 (the last axis fastest), then variants, then samples:
 ``index = (cell_flat * n_variants + variant) * samples + sample``.
 
-Seeds: ``SeedSequence(entropy=sweep.seed, spawn_key=(*cell, variant,
-sample))`` gives 64 random bits, of which the top 63 are the sample's
+Seeds: ``SeedSequence(entropy=sweep.seed, spawn_key=(*cell, sample))``
+(paired variants, the default: a cell's variants share each sample's initial
+states) or ``spawn_key=(*cell, variant, sample)`` (``sweep.paired_variants:
+false``) gives 64 random bits, of which the top 63 are the sample's
 ``traffic.seed`` (non-negative, fits a signed 64-bit column). Seeds depend
 only on the sweep's seed and the sample's coordinates, not on the order of
 execution or on the number of workers.
@@ -125,7 +127,7 @@ class SweepPlan:
             variant_index=v,
             variant=sw.variants[v].name,
             sample=s,
-            seed=sample_seed(sw.seed, cell, v, s),
+            seed=sample_seed(sw.seed, cell, v if not sw.paired_variants else None, s),
         )
 
 
@@ -136,9 +138,12 @@ def sample_id(cell: tuple[int, ...], variant: int, sample: int, samples: int) ->
     return f"{head}v{variant}.s{sample:0{width}d}"
 
 
-def sample_seed(sweep_seed: int, cell: tuple[int, ...], variant: int, sample: int) -> int:
-    """The sample's ``traffic.seed``: 63 bits of ``SeedSequence(sweep_seed, spawn_key=(*cell, variant, sample))``."""
-    ss = np.random.SeedSequence(entropy=sweep_seed, spawn_key=(*cell, variant, sample))
+def sample_seed(sweep_seed: int, cell: tuple[int, ...], variant: int | None, sample: int) -> int:
+    """The sample's ``traffic.seed``: 63 bits of ``SeedSequence(sweep_seed, spawn_key=(*cell, sample))``
+    for paired variants (``variant=None``: every variant of a cell draws the same initial states
+    for a sample index), else of ``SeedSequence(sweep_seed, spawn_key=(*cell, variant, sample))``."""
+    key = (*cell, sample) if variant is None else (*cell, variant, sample)
+    ss = np.random.SeedSequence(entropy=sweep_seed, spawn_key=key)
     return int(ss.generate_state(1, np.uint64)[0]) >> 1
 
 
