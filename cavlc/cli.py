@@ -88,8 +88,16 @@ def run(
         str | None,
         typer.Option("--sample", help="Run one sample of a sweep file by its ID (e.g. c3-5.v1.s07).", metavar="ID"),
     ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Write the Rerun recording here (default recordings/<name>.rrd).", metavar="PATH"),
+    ] = None,
+    no_record: Annotated[bool, typer.Option("--no-record", help="Write no Rerun recording.")] = False,
+    spawn: Annotated[bool, typer.Option("--spawn", help="Also open the recording in the Rerun viewer.")] = False,
 ) -> None:
     """Run the closed-loop cooperative MPC on a scenario and print a summary per lane change.
+
+    Every step is recorded to a Rerun file (``rerun recordings/<name>.rrd`` shows it) unless --no-record.
 
     Exit code 0 when the run completed (a failed lane change is a result), 2 for bad input.
     """
@@ -100,6 +108,12 @@ def run(
 
     if trace is not None:
         trace_format(trace)  # a bad extension is bad input, found before the run
+    if no_record and (out is not None or spawn):
+        typer.echo("error: --no-record excludes --out and --spawn", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    if out is not None and out.suffix.lower() != ".rrd":
+        typer.echo(f"error: --out: expected a file name ending in .rrd, found {out.suffix or 'none'!r}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
     try:
         scenario = load_scenario(scenario_file)
     except ScenarioError as exc:
@@ -113,7 +127,13 @@ def run(
     from cavlc.core.safety import check_trace
     from cavlc.summary import summary_dict, summary_table, trace_metadata
 
-    result = run_scenario(scenario)
+    recorder = None
+    if not no_record:
+        from cavlc.recording import Recorder, default_path
+
+        recorder = Recorder(scenario, out if out is not None else default_path(scenario))
+    result = run_scenario(scenario, recorder)
+    recorded = recorder.finish(result) if recorder is not None else None
     columns = result.trace_columns()
     safety = check_trace(columns, scenario)
     if trace is not None:
@@ -122,6 +142,12 @@ def run(
         write_trace(trace, {k: v.tolist() for k, v in columns.items()}, trace_metadata(scenario))
     summary = summary_dict(scenario, result, safety)
     typer.echo(json.dumps(summary, indent=2) if as_json else summary_table(summary))
+    if recorded is not None:  # on stderr under --json, so that stdout stays JSON
+        typer.echo(f"recording: {recorded} (view it with 'rerun {recorded}')", err=as_json)
+        if spawn:
+            from cavlc.recording import spawn_viewer
+
+            typer.echo(spawn_viewer(recorded), err=as_json)
 
 
 def _sample_of(scenario: Scenario, sample_id: str) -> Scenario:
