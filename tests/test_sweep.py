@@ -205,14 +205,14 @@ def test_run_sample_reproduces_its_row(
     plan = plan_sweep(load_scenario(sweep_file))
     row = next(r for r in rows if r["waiting_time_s"] > 0 or not r["completed"])  # an interesting sample
     assert worker.run_sample(plan, plan.spec_by_id(row["id"])) == row
-    result = CliRunner().invoke(app, ["run", str(sweep_file), "--sample", row["id"], "--json"])
+    result = CliRunner().invoke(app, ["run", str(sweep_file), "--sample", row["id"], "--json", "--no-record"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout[result.stdout.index("{") :])
     lanes = summary["lane_changes"]
     assert [x["status"] for x in lanes] == row["lc_status"]
     assert [x["waited_s"] for x in lanes] == row["lc_waited_s"]
     assert [x["duration_s"] for x in lanes] == row["lc_duration_s"]
-    bad = CliRunner().invoke(app, ["run", str(sweep_file), "--sample", "c9-9.v0.s00"])
+    bad = CliRunner().invoke(app, ["run", str(sweep_file), "--sample", "c9-9.v0.s00", "--no-record"])
     assert bad.exit_code == 2 and "expected a sample ID of this sweep" in bad.output
 
 
