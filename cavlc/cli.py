@@ -297,6 +297,58 @@ def reproduce(
 
 
 @app.command()
+def calibrate(
+    sweep_file: Annotated[
+        Path | None,
+        typer.Argument(metavar="SWEEP", help="The feasibility sweep (default: the shipped fig7_feasibility.yaml)."),
+    ] = None,
+    samples: Annotated[int, typer.Option("--samples", help="Samples per grid cell and evaluation.")] = 10,
+    quick: Annotated[bool, typer.Option("--quick", help="A coarse grid and 3 samples per cell.")] = False,
+    workers: WorkersOption = None,
+    as_json: Annotated[
+        Path | None, typer.Option("--json", help="Also write every evaluation here.", metavar="PATH")
+    ] = None,
+) -> None:
+    """Calibrate the headway time gap and the inactive input range to the paper's 100% and 0% feasibility."""
+    import dataclasses
+    import json
+
+    from cavlc.experiments.calibration import TARGET_0, TARGET_100
+    from cavlc.experiments.calibration import calibrate as run_calibration
+    from cavlc.tracefile import atomic_write_bytes
+
+    if samples < 1:
+        typer.echo(f"error: expected --samples >= 1, found {samples}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    path = sweep_file or Path(__file__).resolve().parent.parent / "scenarios" / "fig7_feasibility.yaml"
+    scenario = _load_sweep(path)
+    if quick:
+        result = run_calibration(
+            scenario,
+            samples=3,
+            time_gaps_s=(0.25, 0.3, 0.4),
+            inactive_ranges_mps2=(0.25, 0.5, 1.0),
+            refine_iterations=2,
+            workers=workers,
+            progress=typer.echo,
+        )
+    else:
+        result = run_calibration(scenario, samples=samples, workers=workers, progress=typer.echo)
+    t, r = result.time_gap_s, result.inactive_range_mps2
+    typer.echo(
+        f"calibrated: time_gap T = {t:.4g} s, inactive range r = {r:.4g} m/s^2; "
+        f"F100 = {result.f100_rate:.3f} (paper {TARGET_100}), F0 = {result.f0_rate:.3f} (paper {TARGET_0}); "
+        f"{result.samples} samples x {result.cells} cells per evaluation"
+    )
+    typer.echo(
+        f"as YAML:\ntraffic:\n  headway: {{time_gap: {t:.4g} s}}\ncooperation:\n"
+        f"  inactive: {{a_max: {r:.4g} m/s^2, d_max: {-r:.4g} m/s^2}}"
+    )
+    if as_json is not None:
+        atomic_write_bytes(as_json, json.dumps(dataclasses.asdict(result), indent=2).encode())
+
+
+@app.command()
 def schema() -> None:
     """Print the scenario JSON Schema (draft 2020-12)."""
     from cavlc.schema import schema_text

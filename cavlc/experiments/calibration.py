@@ -1,0 +1,202 @@
+"""Calibration of the model's two free parameters to two of the paper's numbers.
+
+The paper fixes neither the initial headway policy (assumption 1 only says it
+depends on the initial speed) nor how much narrower an inactive CHDV's input
+range is. Both are calibrated on the feasibility sweep of Figure 7
+(``scenarios/fig7_feasibility.yaml``) to the paper's feasibility with **100%
+active** CHDVs (0.94) and with **0% active** CHDVs (0.35):
+
+- the headway's ``traffic.headway.time_gap`` ``T``;
+- the inactive half-range ``r`` (``cooperation.inactive.a_max = r``,
+  ``cooperation.inactive.d_max = -r``).
+
+The 100%-active feasibility uses no inactive profile, so it depends on ``T``
+only; but it is flat (about 0.92-0.95) over a wide range of ``T``, so it
+cannot fix ``T`` alone. The 0%-active feasibility depends on both. The
+calibration therefore evaluates a grid: F100(T) for each ``T``, F0(T, r) for
+each pair, and takes the pair that minimises
+``(F100 - 0.94)^2 + (F0 - 0.35)^2`` (ties: the smaller ``T``, then the
+smaller ``r``); then it refines ``r`` at that ``T`` by bisection on F0.
+Feasibility is the share of samples feasible within the waiting limit; a
+sweep's seeds depend only on the cell and the sample (paired variants), so
+every estimate is a deterministic function of the parameters and the
+calibration is repeatable. The paper's other numbers (50% FHDV, 50% PHDV,
+the bi-lane and location shares) are then *predicted*.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from cavlc.config import Scenario
+from cavlc.experiments.executors import run_sweep
+from cavlc.experiments.plan import SweepError, plan_sweep
+from cavlc.fields import set_path
+
+#: The paper's numbers the calibration aims at (its Figure 7 text).
+TARGET_100 = 0.94
+TARGET_0 = 0.35
+
+Overrides = dict[str, float]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    value: float  # the parameter tried
+    rate: float  # feasibility within the wait
+    n: int  # samples
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The grid evaluated and the pair chosen."""
+
+    samples: int  # per cell
+    cells: int
+    f100: tuple[Evaluation, ...]  # value = T
+    f0: tuple[tuple[float, Evaluation], ...]  # (T, evaluation with value = r)
+    refinement: tuple[Evaluation, ...]  # F0(r) at the chosen T
+    time_gap_s: float
+    inactive_range_mps2: float
+    f100_rate: float
+    f0_rate: float
+    base_overrides: tuple[tuple[str, float], ...] = ()  # e.g. a TCAV acceleration reading
+
+    def overrides(self) -> Overrides:
+        return {**_time_gap(self.time_gap_s), **_inactive_range(self.inactive_range_mps2)}
+
+
+def _time_gap(value: float) -> Overrides:
+    return {"traffic.headway.time_gap": value}
+
+
+def _inactive_range(value: float) -> Overrides:
+    return {"cooperation.inactive.a_max": value, "cooperation.inactive.d_max": -value}
+
+
+def with_overrides(scenario: Scenario, overrides: Overrides) -> Scenario:
+    for path, value in overrides.items():
+        scenario, count = set_path(scenario, path, value)
+        if count == 0:
+            raise SweepError(f"calibration: {path!r} matches no field of {scenario.name!r}")
+    return scenario
+
+
+def feasibility(
+    sweep: Scenario, variant: str, overrides: Overrides, *, samples: int, workers: int | None = None
+) -> tuple[float, int]:
+    """Share of samples of ``variant`` feasible within the wait, over the sweep's grid."""
+    if sweep.sweep is None:
+        raise SweepError(f"scenario {sweep.name!r}: expected a sweep, found a single scenario")
+    chosen = [v for v in sweep.sweep.variants if v.name == variant]
+    if not chosen:
+        names = ", ".join(v.name for v in sweep.sweep.variants)
+        raise SweepError(f"calibration: expected a variant {variant!r} in {sweep.name!r}, found {names}")
+    reduced = dataclasses.replace(
+        with_overrides(sweep, overrides),
+        sweep=dataclasses.replace(sweep.sweep, variants=tuple(chosen), samples=samples),
+    )
+    with tempfile.TemporaryDirectory(prefix="cavlc-calibration-") as tmp:
+        run = run_sweep(plan_sweep(reduced), Path(tmp), workers=workers)
+        rows = [r for r in run.results.to_pylist() if r.get("error") is None]
+    n = len(rows)
+    return (sum(1 for r in rows if r["feasible_within_wait"]) / n if n else 0.0), n
+
+
+def bisect(
+    rate_of: Callable[[float], tuple[float, int]], lo: float, hi: float, target: float, iterations: int
+) -> tuple[float, float, tuple[Evaluation, ...]]:
+    """The parameter in [lo, hi] whose (increasing) rate is closest to ``target``, by bisection.
+
+    Returns ``(value, rate, evaluations)``; the ends are evaluated too, and the
+    best point seen is returned.
+    """
+    seen: list[Evaluation] = []
+
+    def evaluate(x: float) -> float:
+        rate, n = rate_of(x)
+        seen.append(Evaluation(x, rate, n))
+        return rate
+
+    r_lo, r_hi = evaluate(lo), evaluate(hi)
+    if not r_lo <= target <= r_hi:
+        best = min(seen, key=lambda e: abs(e.rate - target))
+        return best.value, best.rate, tuple(seen)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        r_mid = evaluate(mid)
+        if r_mid < target:
+            lo = mid
+        else:
+            hi = mid
+    best = min(seen, key=lambda e: (abs(e.rate - target), e.value))
+    return best.value, best.rate, tuple(seen)
+
+
+def calibrate(
+    fig7: Scenario,
+    *,
+    samples: int = 10,
+    time_gaps_s: Sequence[float] = (0.2, 0.25, 0.3, 0.35, 0.4, 0.5),
+    inactive_ranges_mps2: Sequence[float] = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5),
+    refine_iterations: int = 5,
+    workers: int | None = None,
+    base_overrides: Overrides | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Calibration:
+    """Calibrate (T, r) to F100 = 0.94 and F0 = 0.35 (see the module docstring)."""
+    say = progress or (lambda _: None)
+    if fig7.sweep is None:
+        raise SweepError(f"scenario {fig7.name!r}: expected the feasibility sweep, found a single scenario")
+    base = dict(base_overrides or {})
+    cells = 1
+    for axis in fig7.sweep.axes:
+        cells *= len(axis.values)
+
+    def rate(variant: str, t: float, r: float | None) -> Evaluation:
+        o = {**base, **_time_gap(t), **({} if r is None else _inactive_range(r))}
+        value, n = feasibility(fig7, variant, o, samples=samples, workers=workers)
+        say(
+            f"  T = {t:.3f} s" + ("" if r is None else f", r = {r:.3f} m/s^2") + f": F{variant} = {value:.3f} (n = {n})"
+        )
+        return Evaluation(t if r is None else r, value, n)
+
+    say("F100(T): 100% active")
+    f100 = tuple(rate("100%", t, None) for t in time_gaps_s)
+    say("F0(T, r): 0% active")
+    f0 = tuple((t, rate("0%", t, r)) for t in time_gaps_s for r in inactive_ranges_mps2)
+    by_t = {e.value: e.rate for e in f100}
+
+    def loss(item: tuple[float, Evaluation]) -> tuple[float, float, float]:
+        t, e = item
+        return ((by_t[t] - TARGET_100) ** 2 + (e.rate - TARGET_0) ** 2, t, e.value)
+
+    t_best, e_best = min(f0, key=loss)
+    around = sorted(inactive_ranges_mps2)
+    i = around.index(e_best.value)
+    lo, hi = around[max(0, i - 1)], around[min(len(around) - 1, i + 1)]
+    say(f"refining r at T = {t_best:.3f} s in [{lo}, {hi}]")
+
+    def f0_at(r: float) -> tuple[float, int]:
+        e = rate("0%", t_best, r)
+        return e.rate, e.n
+
+    r_best, f0_best, refinement = bisect(f0_at, lo, hi, TARGET_0, refine_iterations)
+    if abs(e_best.rate - TARGET_0) <= abs(f0_best - TARGET_0):
+        r_best, f0_best = e_best.value, e_best.rate
+    return Calibration(
+        samples=samples,
+        cells=cells,
+        f100=f100,
+        f0=f0,
+        refinement=refinement,
+        time_gap_s=t_best,
+        inactive_range_mps2=r_best,
+        f100_rate=by_t[t_best],
+        f0_rate=f0_best,
+        base_overrides=tuple(sorted(base.items())),
+    )

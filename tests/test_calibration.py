@@ -1,0 +1,113 @@
+"""Calibration of the two free parameters: the search logic, and a real run on a tiny sweep."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cavlc.cli import app
+from cavlc.experiments import calibration
+from cavlc.experiments.calibration import TARGET_0, TARGET_100, bisect, calibrate, feasibility
+from cavlc.scenario import load_scenario
+
+TINY = """\
+name: tiny_calibration
+timing: {max_wait: 1 s, max_time: 8 s}
+lane_changes:
+  - target_lane: 1
+sweep:
+  samples: 4
+  seed: 5
+  grid:
+    traffic.speed_mean: [60 mph]
+    traffic.speed_std: [2 mph, 6 mph]
+  variants:
+    - name: "0%"
+      set: {lane_changes.*.chdvs.*.cooperation: inactive}
+    - name: "100%"
+      set: {lane_changes.*.chdvs.*.cooperation: active}
+"""
+
+
+def test_bisect_finds_the_crossing_of_an_increasing_step_function() -> None:
+    def rate(x: float) -> tuple[float, int]:
+        return min(1.0, max(0.0, round(x, 2))), 100  # a step function, like a Monte Carlo estimate
+
+    value, got, seen = bisect(rate, 0.0, 1.0, 0.35, iterations=10)
+    assert got == pytest.approx(0.35, abs=0.01) and value == pytest.approx(0.35, abs=0.01)
+    assert [e.value for e in seen[:3]] == [0.0, 1.0, 0.5]
+
+
+def test_bisect_outside_the_bracket_returns_the_closest_end() -> None:
+    value, got, seen = bisect(lambda x: (0.5 + 0.1 * x, 10), 0.0, 1.0, 0.9, iterations=5)
+    assert (value, got, len(seen)) == (1.0, pytest.approx(0.6), 2)
+
+
+def test_calibrate_picks_the_pair_closest_to_both_targets(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """With a synthetic feasibility: F100 = T (independent of r), F0 = T * r."""
+    calls: list[tuple[str, dict[str, float]]] = []
+
+    def fake(sweep: object, variant: str, overrides: dict[str, float], **_: object) -> tuple[float, int]:
+        calls.append((variant, overrides))
+        t = overrides["traffic.headway.time_gap"]
+        if variant == "100%":
+            assert "cooperation.inactive.a_max" not in overrides  # F100 needs no inactive range
+            return t, 100
+        r = overrides["cooperation.inactive.a_max"]
+        assert overrides["cooperation.inactive.d_max"] == -r
+        return t * r, 100
+
+    monkeypatch.setattr(calibration, "feasibility", fake)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    result = calibrate(
+        load_scenario(path), time_gaps_s=(0.5, 0.94, 1.2), inactive_ranges_mps2=(0.2, 0.4, 0.8), refine_iterations=8
+    )
+    assert result.time_gap_s == 0.94 and result.f100_rate == pytest.approx(TARGET_100)
+    # refined by bisection between the grid neighbours: 0.94 * r = 0.35
+    assert result.inactive_range_mps2 == pytest.approx(TARGET_0 / 0.94, abs=0.01)
+    assert result.f0_rate == pytest.approx(TARGET_0, abs=0.01)
+    assert result.overrides() == {
+        "traffic.headway.time_gap": 0.94,
+        "cooperation.inactive.a_max": result.inactive_range_mps2,
+        "cooperation.inactive.d_max": -result.inactive_range_mps2,
+    }
+
+
+def test_feasibility_of_a_real_tiny_sweep_grows_with_cooperation(tmp_path: Path) -> None:
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    sweep = load_scenario(path)
+    dense = {"traffic.headway.time_gap": 0.2}
+    f0, n0 = feasibility(
+        sweep,
+        "0%",
+        {**dense, "cooperation.inactive.a_max": 0.1, "cooperation.inactive.d_max": -0.1},
+        samples=4,
+        workers=1,
+    )
+    f100, n100 = feasibility(sweep, "100%", dense, samples=4, workers=1)
+    assert n0 == n100 == 8
+    assert 0.0 <= f0 <= f100 <= 1.0
+    # the same seeds every time: a repeatable estimate
+    assert feasibility(sweep, "100%", dense, samples=4, workers=1) == (f100, n100)
+
+
+def test_calibrate_command_on_a_tiny_sweep(tmp_path: Path) -> None:
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    out = tmp_path / "calibration.json"
+    result = CliRunner().invoke(app, ["calibrate", str(path), "--quick", "-j", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "calibrated: time_gap T =" in result.output and "as YAML:" in result.output
+    doc = json.loads(out.read_text())
+    assert doc["time_gap_s"] in (0.25, 0.3, 0.4) and doc["cells"] == 2 and doc["samples"] == 3
+    assert len(doc["f100"]) == 3 and len(doc["f0"]) == 9
+
+
+def test_calibrate_command_rejects_a_single_scenario() -> None:
+    result = CliRunner().invoke(app, ["calibrate", str(Path(__file__).parent.parent / "scenarios" / "single.yaml")])
+    assert result.exit_code == 2 and "expected a sweep" in result.output
