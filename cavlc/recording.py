@@ -482,14 +482,14 @@ class _Scene:
     centres: FloatArray  # (vehicles over all steps, 2)
     centre_step: NDArray[np.int64]  # step index (into frames) of each centre
     counts: list[int]
-    colours: NDArray[np.uint8]
+    colours: NDArray[np.uint32]  # packed 0xRRGGBBAA (Rerun's own encoding: no conversion)
     labels: list[str]
     plans: FloatArray  # (steps with a plan, Np + 1, 2)
     plan_counts: list[int]
     preds: FloatArray  # (CHDV predictions, Np + 1, 2)
     pred_step: NDArray[np.int64]
     pred_counts: list[int]
-    pred_colours: NDArray[np.uint8]
+    pred_colours: NDArray[np.uint32]
     points: FloatArray  # predicted positions k = 1..Np of the TCAV and the CHDVs
     point_step: NDArray[np.int64]
     point_counts: list[int]
@@ -528,18 +528,25 @@ def _scene(scenario: Scenario, frames: Sequence[_Frame]) -> _Scene:
         centres=centres,
         centre_step=np.repeat(np.arange(len(frames)), counts),
         counts=counts,
-        colours=np.array([colour.get(r.vehicle, INACTIVE_COLOUR) for r in rows], dtype=np.uint8).reshape(-1, 3),
+        colours=_packed([(*colour.get(r.vehicle, INACTIVE_COLOUR), 255) for r in rows]),
         labels=[r.vehicle for r in rows],
         plans=_stack(plans),
         plan_counts=plan_counts,
         preds=_stack(pred),
         pred_step=np.array(pred_step, dtype=np.int64),
         pred_counts=pred_counts,
-        pred_colours=np.array(pred_colours, dtype=np.uint8).reshape(-1, 4),
+        pred_colours=_packed(pred_colours),
         points=np.concatenate(points) if points else np.zeros((0, 2)),
         point_step=np.array(point_step, dtype=np.int64),
         point_counts=point_counts,
     )
+
+
+def _packed(rgba: Sequence[tuple[int, int, int, int]]) -> NDArray[np.uint32]:
+    """Colours as packed ``0xRRGGBBAA`` (what Rerun stores: it sends these as they are)."""
+    c = np.asarray(rgba, dtype=np.uint32).reshape(-1, 4)
+    out = (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3]
+    return out.astype(np.uint32)
 
 
 def _stack(strips: list[FloatArray]) -> Any:
@@ -644,46 +651,89 @@ def _log_series(rec: Any, scenario: Scenario, frames: Sequence[_Frame]) -> None:
     each a series named by its vehicle id. Grouping keeps the file and the write small (a handful
     of entities instead of one per vehicle and kind) without padding: a lane change's CHDVs all
     have a value at each of its steps.
+
+    Built with numpy per group (steps x vehicles), the margins vectorized (same formulas as
+    :func:`margins`): one ``send_columns`` and one static style per entity.
     """
     import rerun as rr
 
-    # (kind, group) -> step, time, the group's vehicles and their values at that step
-    series: dict[tuple[str, str], list[tuple[int, float, tuple[str, ...], tuple[float, ...]]]] = {}
-    roles: dict[str, str] = {}
+    l1, l2 = scenario.safety.l1_m, scenario.safety.l2_m
+    two_r = 2.0 * scenario.vehicle.buffer_radius_m
+    # group -> per frame (its rows of that group, the frame's rows by role)
+    groups: dict[str, list[tuple[_Frame, list[VehicleRow], dict[str, VehicleRow]]]] = {}
     for f in frames:
         by_role = {r.role: r for r in f.rows}
-        cells: dict[tuple[str, str], list[tuple[str, float]]] = {}
+        mine: dict[str, list[VehicleRow]] = {}
         for r in f.rows:
-            roles[r.vehicle] = r.role
-            group = "TCAV" if r.role == "TCAV" else f"lane_change_{r.lane_change}"
-            put = {"x": r.x, "v": r.v}
-            if r.phase not in ("final", "released"):  # else nothing was solved or applied
-                put.update(status=float(status_code(r)), a=r.a, jerk=r.jerk)
-                ref = by_role.get(REFERENCE.get(r.role, ""))
-                if r.role != "TCAV":
-                    put["velocity_slack"] = r.slack
-                if ref is not None:
-                    m = margins(r, ref, scenario)
-                    put.update(gap_margin=m.gap_m, circle_margin=m.circle_m, velocity_margin=m.velocity_mps)
-            for kind, value in put.items():
-                cells.setdefault((kind, group), []).append((r.vehicle, value))
-        for key, vals in cells.items():
-            series.setdefault(key, []).append((f.step, f.t, tuple(v for v, _ in vals), tuple(x for _, x in vals)))
-    for (kind, group), rows in series.items():
-        vehicles = rows[0][2]
-        rows = [row for row in rows if row[2] == vehicles]  # the same vehicles at every step (always, in a run)
-        names = [v if v.endswith(roles[v]) else f"{v} ({roles[v]})" for v in vehicles]
-        colours = [ROLE_COLOURS.get(roles[v], INACTIVE_COLOUR) for v in vehicles]
-        path = f"{PLOTS}/{kind}/{group}"
-        rec.log(path, rr.SeriesLines(colors=colours, names=names, widths=1.5), static=True)
-        index = [
-            rr.TimeColumn("step", sequence=[r[0] for r in rows]),
-            rr.TimeColumn("sim_time", duration=_ns([r[1] for r in rows])),
-        ]
-        scalars = np.array([r[3] for r in rows], dtype=np.float64).reshape(-1)
-        rec.send_columns(
-            path, indexes=index, columns=rr.Scalars.columns(scalars=scalars).partition([len(vehicles)] * len(rows))
+            mine.setdefault("TCAV" if r.role == "TCAV" else f"lane_change_{r.lane_change}", []).append(r)
+        for group, mine_rows in mine.items():
+            groups.setdefault(group, []).append((f, mine_rows, by_role))
+    for group, entries in groups.items():
+        vehicles = [r.vehicle for r in entries[0][1]]
+        roles = [r.role for r in entries[0][1]]
+        entries = [e for e in entries if [r.vehicle for r in e[1]] == vehicles]  # always all, in a run
+        names = [v if v.endswith(role) else f"{v} ({role})" for v, role in zip(vehicles, roles, strict=True)]
+        style = rr.SeriesLines(
+            colors=[ROLE_COLOURS.get(role, INACTIVE_COLOUR) for role in roles], names=names, widths=1.5
         )
+        n = len(vehicles)
+        is_tcav = group == "TCAV"
+
+        steps = np.array([e[0].step for e in entries], dtype=np.int64)
+        times = _ns([e[0].t for e in entries])
+        send = functools.partial(_send_series, rec, group, style, steps, times, n)
+        everything = list(range(len(entries)))
+        per_step = [e[1] for e in entries]
+        send("x", everything, np.array([[r.x for r in rs] for rs in per_step], dtype=np.float64))
+        send("v", everything, np.array([[r.v for r in rs] for rs in per_step], dtype=np.float64))
+        # nothing was solved or applied at the final state / a release
+        live = [i for i, rs in enumerate(per_step) if all(r.phase not in ("final", "released") for r in rs)]
+        lrows = [per_step[i] for i in live]
+        send("status", live, np.array([[float(status_code(r)) for r in rs] for rs in lrows], dtype=np.float64))
+        send("a", live, np.array([[r.a for r in rs] for rs in lrows], dtype=np.float64))
+        send("jerk", live, np.array([[r.jerk for r in rs] for rs in lrows], dtype=np.float64))
+        if is_tcav:
+            continue
+        send("velocity_slack", live, np.array([[r.slack for r in rs] for rs in lrows], dtype=np.float64))
+        # margins against each CHDV's reference, where every CHDV of the group has its reference
+        ref_roles = [REFERENCE[role] for role in roles]
+        both = [i for i in live if all(rr_ in entries[i][2] for rr_ in ref_roles)]
+        if not both:
+            continue
+        me = [[(r.x, r.y, r.v) for r in per_step[i]] for i in both]
+        ref = [[(entries[i][2][q].x, entries[i][2][q].y, entries[i][2][q].v) for q in ref_roles] for i in both]
+        m, rf = np.array(me, dtype=np.float64), np.array(ref, dtype=np.float64)  # (steps, n, 3)
+        s = np.array([1.0 if role.startswith("F") else -1.0 for role in roles])
+        gap_l = np.array([l1 if q == "TCAV" else l2 for q in ref_roles])
+        d = rf - m
+        send("gap_margin", both, s * d[..., 0] - gap_l)
+        send("circle_margin", both, np.hypot(d[..., 0], d[..., 1]) - two_r)
+        send("velocity_margin", both, s * d[..., 2])
+
+
+def _send_series(
+    rec: Any,
+    group: str,
+    style: Any,
+    steps: NDArray[np.int64],
+    times: NDArray[np.timedelta64],
+    n: int,
+    kind: str,
+    sel: list[int],
+    values: FloatArray,
+) -> None:
+    """``/plots/<kind>/<group>``: its style (static) and its values (``len(sel)`` rows of ``n`` instances)."""
+    import rerun as rr
+
+    if not sel:
+        return
+    path = f"{PLOTS}/{kind}/{group}"
+    rec.log(path, style, static=True)
+    rec.send_columns(
+        path,
+        indexes=[rr.TimeColumn("step", sequence=steps[sel]), rr.TimeColumn("sim_time", duration=times[sel])],
+        columns=rr.Scalars.columns(scalars=values.reshape(-1)).partition(np.full(len(sel), n)),
+    )
 
 
 def _log_events(rec: Any, events: Sequence[Event]) -> None:
