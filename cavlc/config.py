@@ -75,7 +75,7 @@ class Timing:
     step_s: float = 0.2  # tau [s]
     prediction_horizon: int = 5  # Np [steps]
     control_horizon: int = 4  # Nc [steps]
-    max_wait_s: float = 2.0  # waiting limit per lane change [s]
+    max_wait_s: float = 4.0  # waiting limit per lane change [s]: the paper's "20 time steps" (docs/model.md)
     max_time_s: float = 30.0  # simulated time limit for the whole sequence [s]; not in the paper
 
 
@@ -133,18 +133,30 @@ class CooperationProfile:
     slack_weight: float = 15.0  # P for this profile
 
 
+#: Half-width of the inactive profile's input range [m/s^2]; not in the paper:
+#: calibrated (cavlc.experiments.calibration.CALIBRATED).
+INACTIVE_RANGE_MPS2 = 0.96875
+
+
 def builtin_profiles(limits: Limits | None = None, p_slack: float = 15.0) -> tuple[CooperationProfile, ...]:
     """The ``active`` and ``inactive`` profiles a scenario starts from.
 
-    ``active`` uses the full input range of ``limits``; ``inactive`` half of
-    it, with soft velocity constraints. The inactive range is not given in
-    the paper: it is a free parameter to calibrate (``docs/model.md``).
+    ``active`` uses the full input range of ``limits`` and hard velocity
+    constraints; ``inactive`` soft velocity constraints and the range
+    +-``INACTIVE_RANGE_MPS2`` (inside ``limits``). The inactive range is not
+    given in the paper: it is a calibrated free parameter (``docs/model.md``).
     Both take the slack weight ``p_slack`` (P).
     """
     lim = limits or Limits()
     return (
         CooperationProfile("active", "hard", lim.d_max_mps2, lim.a_max_mps2, p_slack),
-        CooperationProfile("inactive", "soft", 0.5 * lim.d_max_mps2, 0.5 * lim.a_max_mps2, p_slack),
+        CooperationProfile(
+            "inactive",
+            "soft",
+            max(lim.d_max_mps2, -INACTIVE_RANGE_MPS2),
+            min(lim.a_max_mps2, INACTIVE_RANGE_MPS2),
+            p_slack,
+        ),
     )
 
 
@@ -199,7 +211,7 @@ class Headway:
     """
 
     policy: Literal["time_gap", "constant"] = "time_gap"
-    time_gap_s: float = 1.0  # [s]; not in the paper, to calibrate
+    time_gap_s: float = 0.1  # [s]; not in the paper: calibrated (cavlc.experiments.calibration.CALIBRATED)
     standstill_m: float = 3.0  # [m]; not in the paper
 
 

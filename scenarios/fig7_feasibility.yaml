@@ -2,11 +2,12 @@
 # The paper's Figure 7: feasibility of starting the lane change by
 # cooperation pattern, over a (mean, standard deviation) grid of initial
 # speeds. The paper does not give its grid; this one is documented in
-# docs/scenarios.md. Waiting limit 2 s (10 steps of 0.2 s).
+# docs/scenarios.md. Waiting limit 4 s: the paper's "20 time steps" of 0.2 s
+# (its text also says "2 seconds"; docs/model.md explains the reading).
 name: fig7_feasibility
 description: Feasibility of a single lane change by cooperation pattern (Figure 7).
 timing:
-  max_wait: 2 s
+  max_wait: 4 s
   max_time: 20 s
 lane_changes:
   - target_lane: 1

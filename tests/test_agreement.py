@@ -125,8 +125,8 @@ def documents(draw: st.DrawFn) -> tuple[dict[str, Any], Meta]:
                 meta.minimums.append(("timing", "control_horizon"))
         elif draw(st.booleans()):
             timing["control_horizon"] = draw(st.integers(1, 4))
-        # The defaults (2 s, 30 s) are multiples of every step drawn here.
-        wait = 2.0
+        # The defaults (max_wait, max_time) are multiples of every step drawn here.
+        wait = config.Timing.max_wait_s
         if draw(st.booleans()):
             wait = draw(st.integers(0, 40)) * step
             timing["max_wait"] = quantity(draw, "duration", wait)

@@ -111,3 +111,14 @@ def test_calibrate_command_on_a_tiny_sweep(tmp_path: Path) -> None:
 def test_calibrate_command_rejects_a_single_scenario() -> None:
     result = CliRunner().invoke(app, ["calibrate", str(Path(__file__).parent.parent / "scenarios" / "single.yaml")])
     assert result.exit_code == 2 and "expected a sweep" in result.output
+
+
+def test_the_defaults_are_the_recorded_calibration() -> None:
+    from cavlc import config
+    from cavlc.experiments.calibration import CALIBRATED
+
+    by_name = {str(c["parameter"]).split(" ")[0]: c["value"] for c in CALIBRATED}
+    assert config.Headway().time_gap_s == by_name["traffic.headway.time_gap"]
+    assert by_name["cooperation.inactive.a_max"] == config.INACTIVE_RANGE_MPS2
+    inactive = config.Scenario(name="x", lane_changes=()).profile("inactive")
+    assert (inactive.d_max_mps2, inactive.a_max_mps2) == (-config.INACTIVE_RANGE_MPS2, config.INACTIVE_RANGE_MPS2)

@@ -154,10 +154,25 @@ def test_series_match_the_trace_and_the_margin_definitions(bilane: tuple[Scenari
     _, x_p1 = trace_of("lc1.PHDV1", "x")
     got = series(path, "gap_margin", "lc1.PHDV2")
     np.testing.assert_allclose([s[0] for s in got["Scalars:scalars"]], x_p2 - x_p1 - scenario.safety.l2_m)
-    # a safe run has non-negative circle margins for the controlled pairs
+    # a safe run has non-negative circle margins for the controlled pairs, i.e. once the TCAV has left
+    # its lane centre in that CHDV's lane change (side by side while waiting, 3 m circles on 3.7 m lanes
+    # overlap and are not controlled)
+    tcav = cols["vehicle"] == "TCAV"
+    left = {
+        (int(st), int(lc))
+        for st, lc, y, lane in zip(
+            cols["step"][tcav], cols["lane_change"][tcav], cols["y"][tcav], cols["lane"][tcav], strict=True
+        )
+        if abs(y - lane * scenario.road.lane_width_m) > 0.01
+    }
+    checked = 0
     for vehicle in ("lc0.FHDV1", "lc0.PHDV1", "lc1.FHDV1", "lc1.PHDV1"):
         got = series(path, "circle_margin", vehicle)
-        assert min(s[0] for s in got["Scalars:scalars"]) > 0.0
+        lc = int(vehicle[2])
+        margins = [m[0] for st, m in zip(got["step"], got["Scalars:scalars"], strict=True) if (st, lc) in left]
+        checked += len(margins)
+        assert margins and min(margins) > 0.0
+    assert checked >= 4
 
 
 def test_events_are_a_text_log_with_levels(bilane: tuple[Scenario, RunResult, Path]) -> None:

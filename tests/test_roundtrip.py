@@ -215,12 +215,16 @@ def test_dump_round_trip_of_number_like_names() -> None:
 
 
 def test_profiles_not_given_follow_the_limits_and_slack_weight() -> None:
-    """Narrowed limits narrow the built-in profiles (active: the full range, inactive: half)."""
-    text = "name: x\nlimits:\n  d_max: -4 m/s^2\nweights: {P: 7}\ncooperation: {inactive: {a_max: 1}}\n"
+    """Narrowed limits narrow the built-in profiles (active: the full range, inactive: the calibrated
+    range inside the limits)."""
+    from cavlc.config import INACTIVE_RANGE_MPS2
+
+    text = "name: x\nlimits:\n  d_max: -0.5 m/s^2\nweights: {P: 7}\ncooperation: {inactive: {a_max: 0.2}}\n"
     text += "lane_changes: [{target_lane: 1}]\n"
     s = load_source(parse_source(text.encode(), "limits.yaml"))
-    assert s.profile("active").d_max_mps2 == -4.0 and s.profile("active").a_max_mps2 == 5.08
-    assert s.profile("inactive").d_max_mps2 == -2.0 and s.profile("inactive").a_max_mps2 == 1.0
+    assert INACTIVE_RANGE_MPS2 > 0.5
+    assert s.profile("active").d_max_mps2 == -0.5 and s.profile("active").a_max_mps2 == 5.08
+    assert s.profile("inactive").d_max_mps2 == -0.5 and s.profile("inactive").a_max_mps2 == 0.2
     assert {p.slack_weight for p in s.cooperation} == {7.0}
 
 

@@ -19,6 +19,7 @@ from cavlc.config import (
     Headway,
     Scenario,
     SolverConfig,
+    Timing,
     Traffic,
     builtin_profiles,
 )
@@ -86,6 +87,7 @@ def test_never_feasible_is_a_reported_failure() -> None:
         name="hopeless",
         lane_changes=(lane_change(0, 1, "inactive", **over), lane_change(1, 2)),
         cav=CavStart(speed_mps=30.0),
+        timing=Timing(max_wait_s=2.0),
     )
     res, _, report = run_checked(sc)
     out = res.outcomes[0]
