@@ -239,9 +239,16 @@ def test_reproduce_writes_the_paper_comparison(tmp_path: Path, monkeypatch: pyte
     assert set(doc["location_share_within_10s"]) == {"near", "far"}
     rates = [*doc["feasibility"].values(), *doc["bilane_share_over_10s"].values()]
     assert all(0.0 <= r <= 1.0 for r in rates) and isinstance(doc["collisions"], int)
-    assert doc["calibrated"] == []
+    from cavlc.experiments.calibration import CALIBRATED
+
+    assert doc["calibrated"] == [dict(c) for c in CALIBRATED]
+    assert "feasibility 50% FHDV" in doc["predicted"] and "feasibility 0%" not in doc["predicted"]
+    assert doc["findings"]["checked"] is True and set(doc["findings"]["feasibility"]) == set(doc["feasibility"])
     text = (tmp_path / "report.md").read_text()
-    assert "not calibrated yet" in text and "Calibrated numbers: none" in text and "| 0.35 |" in text
+    assert "**Calibrated and predicted.**" in text and "| 0.35 |" in text
+    assert "feasibility (within the wait), 0% *calibrated*" in text
+    assert "feasibility (within the wait), 50% FHDV |" in text  # predicted, not marked
+    assert "*Feasibility falls as the spread of initial speeds grows*" in text
     for name in ("fig7", "fig9", "fig10"):
         sweep_doc = json.loads((tmp_path / name / "summary.json").read_text())
         assert sweep_doc["rows"] == sweep_doc["runs"]

@@ -246,8 +246,11 @@ class ChdvMpc:
     def secondary_collision_rows(self, side: int, far0: FloatArray, far_profile: CooperationProfile) -> FloatArray:
         r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows.
 
-        The far CHDV's best response is to brake at its ``d_max`` (FHDV2,
-        behind) or accelerate at its ``a_max`` (PHDV2, ahead); the near CHDV
+        The far CHDV's best response is to brake at ``d_max`` (FHDV2,
+        behind) or accelerate at ``a_max`` (PHDV2, ahead), the physical limits
+        of eqs. 13-4/14-4 (``limits``), not its cooperation profile's range:
+        to avoid a crash even an inactive driver brakes fully, which is what
+        its emergency input does (:meth:`_fallback`); the near CHDV
         must keep ``l2`` from that trajectory :math:`\hat x^b_k`:
         FHDV1 :math:`x_k \ge \hat x^b_k + l_2`, PHDV1
         :math:`x_k \le \hat x^b_k - l_2`. At ``k = 1`` this is exactly the
@@ -255,7 +258,7 @@ class ChdvMpc:
         rows stop the near CHDV from braking (or accelerating) into a far
         one that closes faster than one step can show. Returns ``e_k``.
         """
-        u = far_profile.d_max_mps2 if side == FOLLOWER else far_profile.a_max_mps2
+        u = self.d_max if side == FOLLOWER else self.a_max
         t = self.k_t
         if u < 0.0 and far0[1] > 0.0:
             t = np.minimum(t, far0[1] / -u)  # the braking far CHDV stops, it does not reverse

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from cavlc.config import Scenario
+from cavlc.experiments.calibration import CALIBRATED
 from cavlc.experiments.plan import SweepPlan, plan_sweep, with_reduced_grid
 from cavlc.experiments.results import read_results, sweep_hash
 from cavlc.experiments.stats import (
@@ -217,7 +218,13 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
         "location_share_of_cells_within_10s": loc_cells,
         "errors": fig7.errors + fig9.errors + fig10.errors,
         "paper": PAPER,
-        "calibrated": [],
+        "calibrated": [dict(c) for c in CALIBRATED],
+        "predicted": [
+            *(f"feasibility {k}" for k in PAPER["feasibility"] if k not in ("0%", "100%")),
+            *(f"bilane_share_over_10s {k}" for k in PAPER["bilane_share_over_10s"]),
+            *(f"location_share_within_10s {k}" for k in PAPER["location_share_within_10s"]),
+        ],
+        "findings": qualitative_findings(fig7, fig9),
         "definitions": {
             "feasibility": "share of samples whose lane change became feasible within the waiting limit "
             "(first-try feasibility beside it)",
@@ -230,8 +237,109 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
     }
 
 
+def _by_axis(
+    cells: Sequence[CellStats], variant: str, axis: int, value: Callable[[CellStats], float | None]
+) -> dict[float, float]:
+    """Mean of ``value`` over the cells of ``variant``, grouped by the value of grid axis ``axis``."""
+    groups: dict[float, list[float]] = {}
+    for c in cells:
+        v = value(c)
+        if c.variant == variant and v is not None and not math.isnan(v):
+            groups.setdefault(c.axis_values[axis], []).append(v)
+    return {k: sum(vs) / len(vs) for k, vs in sorted(groups.items())}
+
+
+def _trend(series: dict[float, float]) -> float:
+    """Least-squares slope of a series (per unit of its key)."""
+    xs, ys = list(series), list(series.values())
+    if len(xs) < 2:
+        return math.nan
+    mx, my = sum(xs) / len(xs), sum(ys) / len(ys)
+    sxx = sum((x - mx) ** 2 for x in xs)
+    return sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx if sxx else math.nan
+
+
+def qualitative_findings(fig7: SweepSummary, fig9: SweepSummary) -> dict[str, Any]:
+    """The paper's qualitative findings, checked on our sweeps (axes: speed mean, speed std).
+
+    - feasibility falls with the spread of initial speeds (slope per mph of std < 0 for every pattern);
+    - it depends little on the mean (its range over the means is smaller than over the stds);
+    - bi-lane total time is lowest for small spread and mean speeds of 55-70 mph (where the cell of
+      lowest censored mean time lies, per pattern pair).
+    """
+    axes = [a.field for a in fig7.plan.sweep.axes]
+    if axes != ["traffic.speed_mean", "traffic.speed_std"]:
+        return {"checked": False, "why": f"expected the grid axes speed_mean, speed_std, found {axes}"}
+    out: dict[str, Any] = {"checked": True, "feasibility": {}, "bilane_fastest_cell": {}}
+
+    def feas(c: CellStats) -> float | None:
+        return c.rates["feasible_within_wait"].rate
+
+    for v in fig7.variants:
+        by_std = _by_axis(fig7.cells, v.variant, 1, feas)
+        by_mean = _by_axis(fig7.cells, v.variant, 0, feas)
+        slope_std = _trend({k / MPS_PER_MPH: y for k, y in by_std.items()})
+        out["feasibility"][v.variant] = {
+            "by_std_mph": {f"{k / MPS_PER_MPH:g}": y for k, y in by_std.items()},
+            "by_mean_mph": {f"{k / MPS_PER_MPH:g}": y for k, y in by_mean.items()},
+            "slope_per_mph_of_std": slope_std,
+            "falls_with_std": slope_std < 0,
+            "range_over_std": max(by_std.values()) - min(by_std.values()) if by_std else math.nan,
+            "range_over_mean": max(by_mean.values()) - min(by_mean.values()) if by_mean else math.nan,
+        }
+        f = out["feasibility"][v.variant]
+        f["depends_little_on_mean"] = f["range_over_mean"] < f["range_over_std"]
+    for v in fig9.variants:
+        cells = [c for c in fig9.cells if c.variant == v.variant and c.censored_mean_time_s is not None]
+        if not cells:
+            continue
+        best = min(cells, key=lambda c: (c.censored_mean_time_s, c.axis_values))
+        mean_mph, std_mph = best.axis_values[0] / MPS_PER_MPH, best.axis_values[1] / MPS_PER_MPH
+        stds = sorted({c.axis_values[1] for c in cells})
+        out["bilane_fastest_cell"][v.variant] = {
+            "mean_mph": mean_mph,
+            "std_mph": std_mph,
+            "censored_mean_time_s": best.censored_mean_time_s,
+            "at_small_std": best.axis_values[1] <= stds[len(stds) // 2 - 1] if len(stds) > 1 else True,
+            "at_55_70_mph": 55.0 - 1e-9 <= mean_mph <= 70.0 + 1e-9,
+        }
+    return out
+
+
 def _complement(x: float | None) -> float | None:
     return None if x is None else 1.0 - x
+
+
+def _findings_lines(findings: dict[str, Any]) -> list[str]:
+    if not findings.get("checked"):
+        return ["Qualitative findings: not checked (" + str(findings.get("why", "")) + ")."]
+    lines = ["## The paper's qualitative findings, checked", ""]
+    feas = findings["feasibility"]
+    falls = [k for k, f in feas.items() if f["falls_with_std"]]
+    little = [k for k, f in feas.items() if f["depends_little_on_mean"]]
+    lines.append(
+        f"- *Feasibility falls as the spread of initial speeds grows*: holds for {len(falls)} of {len(feas)} "
+        "patterns (" + "; ".join(f"{k}: {f['slope_per_mph_of_std']:+.3f} per mph" for k, f in feas.items()) + ")."
+    )
+    lines.append(
+        f"- *It depends little on the mean*: holds for {len(little)} of {len(feas)} patterns (range over the "
+        "means against over the stds: "
+        + "; ".join(f"{k}: {f['range_over_mean']:.2f} vs {f['range_over_std']:.2f}" for k, f in feas.items())
+        + ")."
+    )
+    fast = findings["bilane_fastest_cell"]
+    if fast:
+        ok = [k for k, f in fast.items() if f["at_small_std"] and f["at_55_70_mph"]]
+        lines.append(
+            f"- *Bi-lane total time is lowest for small spread and 55-70 mph*: the fastest cell is there for "
+            f"{len(ok)} of {len(fast)} pattern pairs ("
+            + "; ".join(
+                f"{k}: {f['mean_mph']:g} mph, std {f['std_mph']:g} mph, {f['censored_mean_time_s']:.1f} s"
+                for k, f in fast.items()
+            )
+            + ")."
+        )
+    return lines
 
 
 def _cmp(ours: float | None, ci: Sequence[float], paper: float | None) -> str:
@@ -247,10 +355,19 @@ def reproduction_report(
     lines = [
         "# Reproduction of Du et al. (TRB 2021): our numbers beside the paper's",
         "",
-        "**The model is not calibrated yet.** Every parameter the paper leaves open (the inactive input range,",
-        "the headway policy, the TCAV's acceleration during the manoeuvre, the waiting limit's reading, ...) has",
-        "its documented default (`docs/model.md`); none was tuned to the paper's numbers. "
-        "**Calibrated numbers: none** — every row below is a comparison, not a fit.",
+        "**Calibrated and predicted.** Two free parameters of the model, which the paper does not give, were",
+        "calibrated (`cavlc calibrate`, `docs/model.md`) to two of its numbers; every other number below is a",
+        "prediction of the model, not a fit:",
+        "",
+        *(
+            f"- `{c['parameter']}` = {c['value']} {c['unit']}, calibrated to the {c['target']} = {c['paper']} "
+            f"(it gave {c['achieved']} on {c['n']} runs of the calibration)"
+            for c in doc["calibrated"]
+        ),
+        "",
+        "Other readings the paper leaves open have documented defaults, not fitted: the waiting limit (4 s, the",
+        "paper's \"20 time steps\"), the TCAV's acceleration during a lane change (the eq. 3 cap a_max^L), how a",
+        "later lane's traffic is generated, the fallbacks (`docs/model.md`).",
         "",
         ("This is a **quick** run on a reduced grid (" if quick_run else "This is a full run (")
         + (
@@ -279,7 +396,10 @@ def reproduction_report(
     }
     for key, label in labels.items():
         for name, paper in PAPER[key].items():
-            lines.append(f"| {label.format(name)} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
+            mark = " *calibrated*" if key == "feasibility" and name in ("0%", "100%") else ""
+            lines.append(f"| {label.format(name)}{mark} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
+    lines.append("")
+    lines.append("Rows marked *calibrated* were fitted; all others are predictions.")
     lines += [
         f"| collisions (safety violations) | 0 (claimed) | {doc['collisions']} | |",
         "",
@@ -291,6 +411,8 @@ def reproduction_report(
         + ".",
         "",
         f"Errors (samples where the model raised): {doc['errors']}.",
+        "",
+        *_findings_lines(doc["findings"]),
         "",
     ]
     for name, s in sweeps:

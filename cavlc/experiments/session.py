@@ -108,5 +108,6 @@ def reproduce(
                 for k, v in doc[key].items()
             )
         )
-    echo(f"  collisions: {doc['collisions']}; calibrated numbers: none (the model is not calibrated yet)")
+    calibrated = ", ".join(f"{c['target']} (paper {c['paper']})" for c in doc["calibrated"])
+    echo(f"  collisions: {doc['collisions']}; calibrated to: {calibrated}; every other number is predicted")
     return doc
