@@ -249,6 +249,7 @@ def test_reproduce_writes_the_paper_comparison(tmp_path: Path, monkeypatch: pyte
     assert "feasibility (within the wait), 0% *calibrated*" in text
     assert "feasibility (within the wait), 50% FHDV |" in text  # predicted, not marked
     assert "*Feasibility falls as the spread of initial speeds grows*" in text
+    assert "## Where we differ" in text
     for name in ("fig7", "fig9", "fig10"):
         sweep_doc = json.loads((tmp_path / name / "summary.json").read_text())
         assert sweep_doc["rows"] == sweep_doc["runs"]

@@ -310,6 +310,34 @@ def _complement(x: float | None) -> float | None:
     return None if x is None else 1.0 - x
 
 
+def _differences_lines(doc: dict[str, Any]) -> list[str]:
+    """Where the paper's number lies outside our 95% interval (for 50/100 the paper gives the share within)."""
+    lines = ["## Where we differ", ""]
+    outside = []
+    for key in ("feasibility", "bilane_share_over_10s", "location_share_within_10s"):
+        for name, paper in PAPER[key].items():
+            ours, ci = doc[key][name], doc["intervals"][key][name]
+            if paper is None or ours is None:
+                continue
+            if not ci[0] <= paper <= ci[1]:
+                outside.append(f"`{key}` {name}: paper {paper:.2f}, ours {ours:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]")
+    if outside:
+        lines.append("The paper's number lies outside our 95% interval for:")
+        lines.append("")
+        lines += [f"- {o}" for o in outside]
+    else:
+        lines.append("Every number the paper gives lies inside our 95% interval.")
+    lines += [
+        "",
+        "Why numbers can differ: the paper does not give its grid, its sample counts, its headway policy, its",
+        "inactive input range, how its second lane's traffic is generated or how it counts a failed case in a",
+        "cell; we chose, documented and (for two parameters) calibrated them (`docs/model.md` sections 3, 6 and 7,",
+        "`docs/experiments.md`). Its intervals are not given either, so a number outside ours may still agree",
+        "with the paper's own uncertainty.",
+    ]
+    return lines
+
+
 def _findings_lines(findings: dict[str, Any]) -> list[str]:
     if not findings.get("checked"):
         return ["Qualitative findings: not checked (" + str(findings.get("why", "")) + ")."]
@@ -413,6 +441,8 @@ def reproduction_report(
         f"Errors (samples where the model raised): {doc['errors']}.",
         "",
         *_findings_lines(doc["findings"]),
+        "",
+        *_differences_lines(doc),
         "",
     ]
     for name, s in sweeps:
