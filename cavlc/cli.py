@@ -11,6 +11,8 @@ input (every problem printed as ``file:line:column: error: ...``).
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -248,14 +250,27 @@ def sweep(
     Exit code 0 when done, 2 for bad input (also: DIR holds another sweep), 130 when interrupted
     (the finished parts are kept; --resume completes them).
     """
-    from cavlc.experiments.plan import SweepError, plan_sweep
+    from cavlc.experiments.plan import plan_sweep
     from cavlc.experiments.session import sweep_and_report
 
     scenario = _load_sweep(sweep_file)
     plan = plan_sweep(scenario)
     out = out or Path("results") / scenario.name
-    try:
+    with _sweep_errors(out):
         sweep_and_report(plan, out, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo)
+
+
+@contextmanager
+def _sweep_errors(out: Path) -> Iterator[None]:
+    """Bad input of a sweep exits 2 (every diagnostic printed); Ctrl-C exits 130, keeping the finished parts."""
+    from cavlc.experiments.plan import SweepError
+
+    try:
+        yield
+    except ScenarioError as exc:
+        for d in exc.diagnostics:
+            typer.echo(d.format(), err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
     except SweepError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT) from None
@@ -276,24 +291,13 @@ def reproduce(
     ] = None,
 ) -> None:
     """Run the paper's three sweeps (Figures 7, 9, 10) and report our numbers beside the paper's."""
-    from cavlc.experiments.plan import SweepError
     from cavlc.experiments.session import reproduce as run_reproduction
 
     where = scenarios or Path(__file__).resolve().parent.parent / "scenarios"
-    try:
+    with _sweep_errors(out):
         run_reproduction(
             out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo
         )
-    except ScenarioError as exc:
-        for d in exc.diagnostics:
-            typer.echo(d.format(), err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
-    except SweepError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
-    except KeyboardInterrupt:
-        typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
-        raise typer.Exit(130) from None
 
 
 @app.command()
