@@ -250,6 +250,8 @@ def test_reproduce_writes_the_paper_comparison(tmp_path: Path, monkeypatch: pyte
     assert "feasibility (within the wait), 50% FHDV |" in text  # predicted, not marked
     assert "*Feasibility falls as the spread of initial speeds grows*" in text
     assert "## Where we differ" in text
+    assert set(doc["samples_with_violations"]) == {"fig7_feasibility", "fig9_bilane", "fig10_location"}
+    assert all(0 <= v["samples"] <= v["of"] for v in doc["samples_with_violations"].values())
     for name in ("fig7", "fig9", "fig10"):
         sweep_doc = json.loads((tmp_path / name / "summary.json").read_text())
         assert sweep_doc["rows"] == sweep_doc["runs"]

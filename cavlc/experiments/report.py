@@ -39,6 +39,8 @@ class SweepSummary:
     errors: int
     collisions: int
     figures: list[Path]
+    samples_with_violations: int = 0
+    rows: int = 0
 
     def variant(self, name: str) -> VariantSummary:
         return next(v for v in self.variants if v.variant == name)
@@ -81,13 +83,14 @@ def summarize_sweep(
     variants = variant_summaries(cols, cells, names)
     errors = sum(1 for e in cols["error"] if e is not None)
     collisions = sum(v.collisions for v in variants)
+    violating = sum(1 for x in cols["safety_violations"] if x)
     paths: list[Path] = []
     if figures and table.num_rows:
         from cavlc.experiments.figures import sweep_figures
 
         values = [a.values for a in plan.sweep.axes]
         paths = sweep_figures(out, cells, variants, axes, values, max_time)
-    summary = SweepSummary(plan, cells, variants, errors, collisions, paths)
+    summary = SweepSummary(plan, cells, variants, errors, collisions, paths, violating, table.num_rows)
     doc = {
         "sweep": plan.base.name,
         "sweep_hash": sweep_hash(plan.base),
@@ -97,6 +100,7 @@ def summarize_sweep(
         "rows": table.num_rows,
         "errors": errors,
         "collisions": collisions,
+        "samples_with_violations": violating,
         "time_limit_s": TIME_LIMIT_S,
         "failed_sample_time_s": max_time,
         "variants": {v.variant: v.as_dict() for v in variants},
@@ -205,6 +209,9 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
         "bilane_share_over_10s": bil,
         "location_share_within_10s": loc,
         "collisions": fig7.collisions + fig9.collisions + fig10.collisions,
+        "samples_with_violations": {
+            s.plan.base.name: {"samples": s.samples_with_violations, "of": s.rows} for s in (fig7, fig9, fig10)
+        },
         "intervals": {
             "feasibility": feas_ci,
             "bilane_share_over_10s": bil_ci,
@@ -426,10 +433,12 @@ def reproduction_report(
         for name, paper in PAPER[key].items():
             mark = " *calibrated*" if key == "feasibility" and name in ("0%", "100%") else ""
             lines.append(f"| {label.format(name)}{mark} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
-    lines.append("")
-    lines.append("Rows marked *calibrated* were fitted; all others are predictions.")
     lines += [
-        f"| collisions (safety violations) | 0 (claimed) | {doc['collisions']} | |",
+        f"| collisions (safety violations, step by step) | 0 (claimed) | {doc['collisions']} | |",
+        "",
+        "Rows marked *calibrated* were fitted; all others are predictions. Samples with any safety violation: "
+        + ", ".join(f"{k} {v['samples']} of {v['of']}" for k, v in doc["samples_with_violations"].items())
+        + " (same-lane contacts between target-lane CHDVs while the TCAV waits, `docs/model.md` section 6).",
         "",
         "The paper's bi-lane 50/100 number is its share *within* 10 s (67%), shown here as 1 - 0.67 = 0.33 over 10 s;",
         'for 100/100 it reports only "little further gain".',
