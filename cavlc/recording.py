@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from cavlc.config import ROLES, Scenario
 from cavlc.core.loop import Event, RunResult, StepRecord, VehicleRow
 from cavlc.errors import CavlcError
+from cavlc.tracefile import publish
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -333,7 +334,7 @@ class Recorder:
         tmp = Path(tmp_name)
         try:
             self._write(tmp, frames, bounds)
-            os.replace(tmp, target)  # only a complete file (flushed, footer written) gets the target's name
+            publish(tmp, target)  # only a complete file (flushed, footer written) gets the target's name
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             raise RecordingError(f"{target}: cannot write the recording ({exc.strerror or exc})") from None

@@ -41,6 +41,14 @@ def trace_format(path: str | Path) -> str:
     return suffix
 
 
+def publish(tmp: Path, target: Path) -> None:
+    """Give ``tmp`` (a ``mkstemp`` file, mode 0600) the usual mode of a new file and rename it to ``target``."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, target)
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file beside it and a rename."""
     target = Path(path)
@@ -49,7 +57,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
-        os.replace(tmp, target)
+        publish(Path(tmp), target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

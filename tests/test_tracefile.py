@@ -53,3 +53,14 @@ def test_csv_without_metadata_line_is_rejected_with_position(tmp_path: Path) -> 
     path.write_text("step,x\n0,1.0\n")
     with pytest.raises(CavlcError, match=r"t\.csv:1:1: expected"):
         read_trace(path)
+
+
+def test_written_files_get_the_usual_mode(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    path = tmp_path / "trace.csv"
+    write_trace(path, COLUMNS, META)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
