@@ -13,10 +13,11 @@ active** CHDVs (0.94) and with **0% active** CHDVs (0.35):
 The 100%-active feasibility uses no inactive profile, so it depends on ``T``
 only; but it is flat (about 0.92-0.95) over a wide range of ``T``, so it
 cannot fix ``T`` alone. The 0%-active feasibility depends on both. The
-calibration therefore evaluates a grid: F100(T) for each ``T``, F0(T, r) for
-each pair, and takes the pair that minimises
-``(F100 - 0.94)^2 + (F0 - 0.35)^2`` (ties: the smaller ``T``, then the
-smaller ``r``); then it refines ``r`` at that ``T`` by bisection on F0.
+calibration therefore evaluates a grid: F100(T) for each ``T`` and F0(T, r)
+for each pair; it takes the ``T`` that minimises ``(F100 - 0.94)^2 + m^2``,
+where ``m`` is how far F0 stays from 0.35 over the r grid at that ``T`` (0
+when the grid brackets it; ties: the smaller ``T``), then finds ``r`` at that
+``T`` by bisection on F0 between the grid values that bracket 0.35.
 Feasibility is the share of samples feasible within the waiting limit; a
 sweep's seeds depend only on the cell and the sample (paired variants), so
 every estimate is a deterministic function of the parameters and the
@@ -197,14 +198,21 @@ def calibrate(
     f0 = tuple((t, rate("0%", t, r)) for t in time_gaps_s for r in inactive_ranges_mps2)
     by_t = {e.value: e.rate for e in f100}
 
-    def loss(item: tuple[float, Evaluation]) -> tuple[float, float, float]:
-        t, e = item
-        return ((by_t[t] - TARGET_100) ** 2 + (e.rate - TARGET_0) ** 2, t, e.value)
+    def f0_miss(t: float) -> float:
+        """How far F0 at ``t`` stays from its target over the r grid (0 when the grid brackets it)."""
+        rates = [e.rate for tt, e in f0 if tt == t]
+        return 0.0 if min(rates) <= TARGET_0 <= max(rates) else min(abs(r - TARGET_0) for r in rates)
 
-    t_best, e_best = min(f0, key=loss)
-    around = sorted(inactive_ranges_mps2)
-    i = around.index(e_best.value)
-    lo, hi = around[max(0, i - 1)], around[min(len(around) - 1, i + 1)]
+    def loss(t: float) -> tuple[float, float]:
+        return ((by_t[t] - TARGET_100) ** 2 + f0_miss(t) ** 2, t)
+
+    t_best = min(time_gaps_s, key=loss)
+    at_t = sorted(((e.value, e.rate) for tt, e in f0 if tt == t_best))
+    e_best = min((e for tt, e in f0 if tt == t_best), key=lambda e: (abs(e.rate - TARGET_0), e.value))
+    below = [r for r, rate in at_t if rate <= TARGET_0]
+    above = [r for r, rate in at_t if rate >= TARGET_0]
+    lo = max(below) if below else at_t[0][0]
+    hi = min(above) if above else at_t[-1][0]
     say(f"refining r at T = {t_best:.3f} s in [{lo}, {hi}]")
 
     def f0_at(r: float) -> tuple[float, int]:
