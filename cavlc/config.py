@@ -135,7 +135,7 @@ class CooperationProfile:
 
 #: Half-width of the inactive profile's input range [m/s^2]; not in the paper:
 #: calibrated (cavlc.experiments.calibration.CALIBRATED).
-INACTIVE_RANGE_MPS2 = 0.96875
+INACTIVE_RANGE_MPS2 = 1.15625
 
 
 def builtin_profiles(limits: Limits | None = None, p_slack: float = 15.0) -> tuple[CooperationProfile, ...]:
@@ -211,7 +211,7 @@ class Headway:
     """
 
     policy: Literal["time_gap", "constant"] = "time_gap"
-    time_gap_s: float = 0.1  # [s]; not in the paper: calibrated (cavlc.experiments.calibration.CALIBRATED)
+    time_gap_s: float = 0.075  # [s]; not in the paper: calibrated (cavlc.experiments.calibration.CALIBRATED)
     standstill_m: float = 3.0  # [m]; not in the paper
 
 

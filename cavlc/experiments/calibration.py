@@ -47,25 +47,26 @@ Overrides = dict[str, float]
 #: The calibration behind the defaults in :mod:`cavlc.config` (``Headway.time_gap_s``,
 #: ``INACTIVE_RANGE_MPS2``): ``cavlc calibrate`` on the shipped ``fig7_feasibility.yaml``
 #: (8 x 8 grid, waiting limit 4 s), 10 samples per cell (640 runs per evaluation), grid
-#: T in {0.05, 0.1, 0.15, 0.2, 0.25} s x r in {0.25, 0.5, 1.0, 1.5, 2.0} m/s^2, then r refined
-#: by bisection. ``achieved`` is the feasibility at the chosen values in that run.
+#: T in {0.05, 0.075, 0.1} s x r in {0.75, 1.0, 1.25, 1.5} m/s^2 (after a coarser pass over
+#: T in 0.05..0.25 s and r in 0.25..2 m/s^2), then r bisected at the chosen T.
+#: ``achieved`` is the feasibility at the chosen values in that run.
 CALIBRATED: tuple[dict[str, object], ...] = (
     {
         "parameter": "traffic.headway.time_gap",
-        "value": 0.1,
+        "value": 0.075,
         "unit": "s",
         "target": "feasibility, 100% active",
         "paper": TARGET_100,
-        "achieved": 0.9547,
+        "achieved": 0.9391,
         "n": 640,
     },
     {
         "parameter": "cooperation.inactive.a_max = -d_max (INACTIVE_RANGE_MPS2)",
-        "value": 0.96875,
+        "value": 1.15625,
         "unit": "m/s^2",
         "target": "feasibility, 0% active",
         "paper": TARGET_0,
-        "achieved": 0.3469,
+        "achieved": 0.3500,
         "n": 640,
     },
 )

@@ -6,7 +6,11 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-from cavlc.config import ROLES, Chdv, LaneChange, Scenario, Traffic
+from cavlc.config import ROLES, Chdv, Headway, LaneChange, Scenario, Traffic
+
+#: Spacious initial traffic (1 s time gap), so that the core's tests do not depend on the calibrated
+#: (dense) default headway.
+BENIGN_HEADWAY = Headway(time_gap_s=1.0)
 
 
 def lane_change(
@@ -31,5 +35,5 @@ def scenario(
     **kwargs: Any,
 ) -> Scenario:
     lcs = tuple(lane_change(i, i + 1, cooperation) for i in range(n_lane_changes))
-    traffic = kwargs.pop("traffic", Traffic(seed=seed, speed_std_mps=speed_std_mps))
+    traffic = kwargs.pop("traffic", Traffic(seed=seed, speed_std_mps=speed_std_mps, headway=BENIGN_HEADWAY))
     return Scenario(name="t", lane_changes=lcs, traffic=traffic, **kwargs)

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import qpsolvers
-from core_helpers import lane_change, scenario
+from core_helpers import BENIGN_HEADWAY, lane_change, scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -88,6 +88,7 @@ def test_never_feasible_is_a_reported_failure() -> None:
         lane_changes=(lane_change(0, 1, "inactive", **over), lane_change(1, 2)),
         cav=CavStart(speed_mps=30.0),
         timing=Timing(max_wait_s=2.0),
+        traffic=Traffic(headway=BENIGN_HEADWAY),
     )
     res, _, report = run_checked(sc)
     out = res.outcomes[0]
