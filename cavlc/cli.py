@@ -207,19 +207,12 @@ def check(
 
 def _load_sweep(sweep_file: Path) -> Scenario:
     """A sweep file's scenario; exit 2 on bad input or a file without a sweep section."""
-    from cavlc.experiments.plan import SweepError, plan_sweep
+    from cavlc.experiments.plan import plan_sweep
     from cavlc.scenario import load_scenario
 
-    try:
+    with _sweep_errors(where=sweep_file):
         scenario = load_scenario(sweep_file)
         plan_sweep(scenario)
-    except ScenarioError as exc:
-        for d in exc.diagnostics:
-            typer.echo(d.format(), err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
-    except SweepError as exc:
-        typer.echo(f"{sweep_file}: error: {exc}", err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
     return scenario
 
 
@@ -261,8 +254,9 @@ def sweep(
 
 
 @contextmanager
-def _sweep_errors(out: Path) -> Iterator[None]:
-    """Bad input of a sweep exits 2 (every diagnostic printed); Ctrl-C exits 130, keeping the finished parts."""
+def _sweep_errors(out: Path | None = None, where: Path | None = None) -> Iterator[None]:
+    """Bad input of a sweep exits 2 (every diagnostic printed; ``where`` prefixes a sweep error);
+    Ctrl-C exits 130, keeping the finished parts in ``out``."""
     from cavlc.experiments.plan import SweepError
 
     try:
@@ -272,9 +266,11 @@ def _sweep_errors(out: Path) -> Iterator[None]:
             typer.echo(d.format(), err=True)
         raise typer.Exit(EXIT_BAD_INPUT) from None
     except SweepError as exc:
-        typer.echo(f"error: {exc}", err=True)
+        typer.echo(f"{where}: error: {exc}" if where else f"error: {exc}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT) from None
     except KeyboardInterrupt:
+        if out is None:
+            raise
         typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
         raise typer.Exit(130) from None
 

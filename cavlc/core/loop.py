@@ -638,6 +638,13 @@ class _Run:
             time.perf_counter() - wall0,
         )
 
+    def _plan_to(
+        self, pose: Pose, y_target: float, chdvs: dict[str, _Chdv], previous_end_x_m: float | None = None
+    ) -> TcavPlan:
+        """The TCAV's lane-change plan towards ``y_target`` in the window of the near CHDVs (Figure 5)."""
+        near = (chdvs["FHDV1"].x, chdvs["FHDV1"].v), (chdvs["PHDV1"].x, chdvs["PHDV1"].v)
+        return plan_lane_change(pose, y_target, self.a_lc, self.pparams, *near, previous_end_x_m=previous_end_x_m)
+
     def _lane_change(self, j: int, origin: int, pose: Pose, speeds: SpeedDraw, out: LaneChangeOutcome) -> Pose:
         sc = self.sc
         lc = sc.lane_changes[j]
@@ -667,14 +674,7 @@ class _Run:
                     self.a_lc = lane_change_acceleration(
                         pose.v_mps, y_target - pose.y_m, sc.limits.a_lat_max_mps2, self.tau, self.a_cap
                     )
-                plan = plan_lane_change(
-                    pose,
-                    y_target,
-                    self.a_lc,
-                    self.pparams,
-                    (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
-                    (chdvs["PHDV1"].x, chdvs["PHDV1"].v),
-                )
+                plan = self._plan_to(pose, y_target, chdvs)
                 feasible, why = False, "window empty"
                 short = self._short_gaps(chdvs, pose)
                 if short:
@@ -718,15 +718,7 @@ class _Run:
                 if aborting:
                     plan = plan_lane_change(pose, y_origin, 0.0, self.pparams, previous_end_x_m=abort_end)
                 else:
-                    plan = plan_lane_change(
-                        pose,
-                        y_target,
-                        self.a_lc,
-                        self.pparams,
-                        (chdvs["FHDV1"].x, chdvs["FHDV1"].v),
-                        (chdvs["PHDV1"].x, chdvs["PHDV1"].v),
-                        previous_end_x_m=path.end_x_m,
-                    )
+                    plan = self._plan_to(pose, y_target, chdvs, previous_end_x_m=path.end_x_m)
                 _, near = self._solve_near(chdvs, plan, 0, 1, out)
                 if any(s.level < 0 for s in near.values()):
                     failed = ", ".join(f"{r}: {s.attempts[-1][1].status.value}" for r, s in near.items() if s.level < 0)
