@@ -36,9 +36,10 @@ begins (:mod:`cavlc.core.traffic`).
 from __future__ import annotations
 
 import math
+import operator
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
@@ -199,23 +200,23 @@ class LaneChangeOutcome:
 
 
 class Trace:
-    """Rows accumulated column by column."""
+    """Rows accumulated as they come; columns made on demand."""
 
     def __init__(self) -> None:
-        self._cols: dict[str, list[object]] = {c: [] for c in TRACE_COLUMNS}
+        self._rows: list[VehicleRow] = []
 
     def append(self, row: VehicleRow) -> None:
-        for c in TRACE_COLUMNS:
-            self._cols[c].append(getattr(row, c))
+        self._rows.append(row)
 
     def __len__(self) -> int:
-        return len(self._cols["step"])
+        return len(self._rows)
 
     def columns(self) -> dict[str, NDArray[np.generic]]:
         """Name -> numpy array (ints, floats, or str objects for ids/labels)."""
         out: dict[str, NDArray[np.generic]] = {}
-        for c in TRACE_COLUMNS:
-            vals = self._cols[c]
+        get = operator.attrgetter(*TRACE_COLUMNS)
+        transposed = list(zip(*map(get, self._rows), strict=True)) if self._rows else [()] * len(TRACE_COLUMNS)
+        for c, vals in zip(TRACE_COLUMNS, transposed, strict=True):
             if c in ("step", "lane_change", "lane"):
                 out[c] = np.asarray(vals, dtype=np.int64)
             elif c in ("vehicle", "role", "phase", "status"):
@@ -401,15 +402,15 @@ class _Run:
                 f.state,
                 f.profile,
                 other.state,
+                self._applied_input(c),
             )
-            out[near] = self._with_applied_input(out[near], c)
         return out
 
-    def _with_applied_input(self, pb: ChdvProblem, c: _Chdv) -> ChdvProblem:
-        """Give the MPC the input applied last step (``controller.jerk_from_applied_input``)."""
+    def _applied_input(self, c: _Chdv) -> float | None:
+        """The input applied last step, for the MPC's jerk term (``controller.jerk_from_applied_input``)."""
         if self.sc.controller.jerk_from_applied_input and not math.isnan(c.a_prev):
-            return replace(pb, u_prev_mps2=c.a_prev)
-        return pb
+            return c.a_prev
+        return None
 
     def _solve_near(
         self,
@@ -431,7 +432,7 @@ class _Run:
         sols = {}
         for near_role, far_role in (("FHDV1", "FHDV2"), ("PHDV1", "PHDV2")):
             f, n = chdvs[far_role], near[near_role]
-            pb = self._with_applied_input(self.mpc.far_problem(far_role, f.profile, f.state, n.x_m, n.v_mps), f)
+            pb = self.mpc.far_problem(far_role, f.profile, f.state, n.x_m, n.v_mps, self._applied_input(f))
             sols[far_role] = self.mpc.solve(pb, self.solver, 0, 1, fallback=True)
             self._count(sols[far_role], out)
         return sols

@@ -138,6 +138,34 @@ class ChdvSolution:
     attempts: tuple[tuple[int, QPResult], ...] = field(default=())
 
 
+@dataclass(frozen=True, eq=False)
+class _Structure:
+    """What every QP of one structure shares (read-only): ``G``, ``P``, the free-motion rows
+    ``M`` and ``sign`` of ``h``, the QP's structure key, and its ``lb``/``ub`` per input range."""
+
+    G: FloatArray
+    P: FloatArray
+    M: FloatArray
+    sign: FloatArray
+    qp_key: tuple[object, ...]
+    n: int
+    nv: int
+    npos: int
+    _bounds: dict[tuple[bytes, bytes, bool], tuple[FloatArray, FloatArray]]
+
+    def bounds(self, lo: FloatArray, hi: FloatArray, clip: bool) -> tuple[FloatArray, FloatArray]:
+        """``lb = [lo; 0]``, ``ub = [hi; inf]`` over ``[U; slacks]`` (level 2 clips ``lo <= hi``)."""
+        key = (lo.tobytes(), hi.tobytes(), clip)
+        cached = self._bounds.get(key)
+        if cached is None:
+            k = self.nv + self.npos
+            lb = np.concatenate([np.minimum(lo, hi) if clip else lo, np.zeros(k)])
+            ub = np.concatenate([hi, np.full(k, np.inf)])
+            lb.flags.writeable = ub.flags.writeable = False
+            cached = self._bounds[key] = (lb, ub)
+        return cached
+
+
 class ChdvMpc:
     """Condensed MPC for every CHDV of a scenario (same tau, Np, Nc, weights).
 
@@ -168,7 +196,12 @@ class ChdvMpc:
         self.d_max, self.a_max = scenario.limits.d_max_mps2, scenario.limits.a_max_mps2
         self.reachable_rows = c.reachable_velocity_rows
         self.k_t = self.tau * np.arange(1, self.Np + 1)
-        self._structures: dict[tuple[int, int, int, float, bool, bool, bool], tuple[FloatArray, FloatArray]] = {}
+        # q's input part: 2Q (Sx'(px - x^r) + Sv'(pv - v^r)) with px = MxX x0, pv = MxV x0, i.e.
+        # W0 x0 - Wx x^r - Wv v^r (the products precomputed; one matmul each per QP)
+        self.Wx, self.Wv = 2.0 * self.Q * self.Sx.T, 2.0 * self.Q * self.Sv.T
+        self.W0 = self.Wx @ self.MxX + self.Wv @ self.MxV
+        self._structures: dict[tuple[int, int, int, float, bool, bool, bool], _Structure] = {}
+        self._input_bounds: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
 
     # ---- predictions -------------------------------------------------------------------------
     def predict(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -214,6 +247,7 @@ class ChdvMpc:
         far0: FloatArray | None = None,
         far_profile: CooperationProfile | None = None,
         other_near0: FloatArray | None = None,
+        u_prev_mps2: float | None = None,
     ) -> ChdvProblem:
         """J1 (eqs. 9-14) for FHDV1/PHDV1 given the TCAV's predicted (planned) states.
 
@@ -222,7 +256,8 @@ class ChdvMpc:
         TCAV rows are relaxed: each stays on its side of the midpoint of the
         two constant-speed predictions by half of ``2R + margin`` (not in
         the paper, where both are tied to the TCAV by hard rows; relaxation
-        unties them and they could meet in the gap).
+        unties them and they could meet in the gap). ``u_prev_mps2``: the
+        input applied last step (see :attr:`ChdvProblem.u_prev_mps2`).
         """
         s = side_of(role)
         sep = circle_separation(tcav_y_m - lane_y_m, self.radius, self.margin)
@@ -230,8 +265,7 @@ class ChdvMpc:
         pos_bound = tcav_x_m - s * req
         end_gap = max(self.l1, 2.0 * self.radius + self.margin)
         xr, vr = self._tracking(s, x0, tcav_x_m - s * (end_gap + self.extra), tcav_v_mps)
-        lo = np.full(self.Nc, profile.d_max_mps2)
-        hi = np.full(self.Nc, profile.a_max_mps2)
+        lo, hi = self._input_range(profile)
         secondary = None
         if far0 is not None:
             fp = far_profile or profile
@@ -241,7 +275,7 @@ class ChdvMpc:
             mid = 0.5 * (x0[0] + other_near0[0] + (x0[1] + other_near0[1]) * self.k_t)
             lane_bound = mid - s * 0.5 * (2.0 * self.radius + self.margin)
         vb = self._reachable(s, x0, tcav_v_mps, profile)
-        return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi, lane_bound, secondary)
+        return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi, lane_bound, secondary, u_prev_mps2)
 
     def secondary_collision_rows(self, side: int, far0: FloatArray, far_profile: CooperationProfile) -> FloatArray:
         r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows.
@@ -267,17 +301,22 @@ class ChdvMpc:
         return out
 
     def far_problem(
-        self, role: str, profile: CooperationProfile, x0: FloatArray, near_x_m: FloatArray, near_v_mps: FloatArray
+        self,
+        role: str,
+        profile: CooperationProfile,
+        x0: FloatArray,
+        near_x_m: FloatArray,
+        near_v_mps: FloatArray,
+        u_prev_mps2: float | None = None,
     ) -> ChdvProblem:
         """J2 (eqs. 15-19) for FHDV2/PHDV2 given the near CHDV's predicted states (same lane)."""
         s = side_of(role)
         req = max(self.l2, 2.0 * self.radius + self.margin)
         pos_bound = near_x_m - s * req
         xr, vr = self._tracking(s, x0, near_x_m - s * (req + self.extra), near_v_mps)
-        lo = np.full(self.Nc, profile.d_max_mps2)
-        hi = np.full(self.Nc, profile.a_max_mps2)
+        lo, hi = self._input_range(profile)
         vb = self._reachable(s, x0, near_v_mps, profile)
-        return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi)
+        return ChdvProblem(role, s, profile, x0, pos_bound, vb, xr, vr, lo, hi, u_prev_mps2=u_prev_mps2)
 
     # ---- cast to a QP --------------------------------------------------------------------------
     def _n_velocity_slacks(self, profile: CooperationProfile, level: int) -> int:
@@ -285,9 +324,19 @@ class ChdvMpc:
             return self.Np
         return self.Nc if profile.velocity == "soft" else 0
 
+    def _input_range(self, profile: CooperationProfile) -> tuple[FloatArray, FloatArray]:
+        """The profile's input bounds over ``Nc`` (eqs. 11, 17), shared read-only arrays."""
+        key = (profile.d_max_mps2, profile.a_max_mps2)
+        cached = self._input_bounds.get(key)
+        if cached is None:
+            lo, hi = np.full(self.Nc, key[0]), np.full(self.Nc, key[1])
+            lo.flags.writeable = hi.flags.writeable = False
+            cached = self._input_bounds[key] = (lo, hi)
+        return cached
+
     def _structure(
         self, side: int, nv: int, npos: int, w_v: float, lane: bool, sec: bool, applied: bool = False
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> _Structure:
         key = (side, nv, npos, w_v, lane, sec, applied)
         cached = self._structures.get(key)
         if cached is not None:
@@ -313,36 +362,38 @@ class ChdvMpc:
             P[Nc : Nc + nv, Nc : Nc + nv] = 2.0 * w_v * np.eye(nv)
         if npos:
             P[Nc + nv :, Nc + nv :] = 2.0 * self.gap_slack_weight * np.eye(npos)
-        self._structures[key] = (G, P)
-        return G, P
+        # h = sign * (bounds - M x0): the rows' free motion M (MxX for position rows, MxV for
+        # velocity rows) and sign (s, or -s for the secondary rows) in the order of G's blocks
+        blocks = [(self.MxX, side), (self.MxV, side)] + [(self.MxX, side)] * int(lane) + [(self.MxX, -side)] * int(sec)
+        M = np.vstack([b for b, _ in blocks])
+        sign = np.concatenate([np.full(Np, float(sg)) for _, sg in blocks])
+        for a in (G, P, M, sign):
+            a.flags.writeable = False  # shared by every QP of this structure
+        qp_key = ("chdv", id(self), *key)
+        st = _Structure(G, P, M, sign, qp_key, n, nv, npos, {})
+        self._structures[key] = st
+        return st
 
     def to_qp(self, pb: ChdvProblem, level: int) -> tuple[QP, int, int]:
         """Cast ``pb`` at relaxation ``level``; returns ``(qp, nv, npos)``."""
         nv = self._n_velocity_slacks(pb.profile, level)
         npos = self.Np if level >= 2 else 0
-        lane = pb.lane_bound_m is not None
-        sec = pb.secondary_bound_m is not None
         applied = pb.u_prev_mps2 is not None and self.w_jerk > 0.0
-        G, P = self._structure(pb.side, nv, npos, pb.profile.slack_weight, lane, sec, applied)
-        px, pv = self.MxX @ pb.x0, self.MxV @ pb.x0
-        q = np.zeros(G.shape[1])
-        q[: self.Nc] = 2.0 * self.Q * (self.Sx.T @ (px - pb.x_track_m) + self.Sv.T @ (pv - pb.v_track_mps))
+        lane, sec = pb.lane_bound_m is not None, pb.secondary_bound_m is not None
+        st = self._structure(pb.side, nv, npos, pb.profile.slack_weight, lane, sec, applied)
+        q_u = self.W0 @ pb.x0 - self.Wx @ pb.x_track_m - self.Wv @ pb.v_track_mps
         if applied:
             assert pb.u_prev_mps2 is not None
-            q[0] -= 2.0 * self.w_jerk * pb.u_prev_mps2
-        parts = [pb.side * (pb.pos_bound_m - px), pb.side * (pb.vel_bound_mps - pv)]
+            q_u[0] -= 2.0 * self.w_jerk * pb.u_prev_mps2
+        q = q_u if st.n == self.Nc else np.concatenate([q_u, np.zeros(st.n - self.Nc)])
+        bounds = [pb.pos_bound_m, pb.vel_bound_mps]
         if pb.lane_bound_m is not None:
-            parts.append(pb.side * (pb.lane_bound_m - px))
+            bounds.append(pb.lane_bound_m)
         if pb.secondary_bound_m is not None:
-            parts.append(-pb.side * (pb.secondary_bound_m - px))
-        h = np.concatenate(parts)
-        lo, hi = pb.u_lo_mps2, pb.u_hi_mps2
-        if level >= 2:
-            lo = np.minimum(lo, hi)
-        lb = np.concatenate([lo, np.zeros(nv + npos)])
-        ub = np.concatenate([hi, np.full(nv + npos, np.inf)])
-        key = ("chdv", id(self), pb.side, nv, npos, pb.profile.slack_weight, lane, sec, applied)
-        return QP(P=P, q=q, G=G, h=h, lb=lb, ub=ub, structure_key=key), nv, npos
+            bounds.append(pb.secondary_bound_m)
+        h = st.sign * (np.concatenate(bounds) - st.M @ pb.x0)
+        lb, ub = st.bounds(pb.u_lo_mps2, pb.u_hi_mps2, clip=level >= 2)
+        return QP(P=st.P, q=q, G=st.G, h=h, lb=lb, ub=ub, structure_key=st.qp_key), nv, npos
 
     # ---- solve ---------------------------------------------------------------------------------
     def clearance(self, pb: ChdvProblem, x_m: FloatArray) -> float:

@@ -116,6 +116,9 @@ def time_to_travel(v0_mps: float, a_mps2: float, d_m: float) -> float:
     return (-v0_mps + math.sqrt(disc)) / a_mps2
 
 
+_FRACTIONS = np.linspace(0.0, 1.0, 9)[None, :]  # where along the cubic peak_lateral_acceleration looks
+
+
 def peak_lateral_acceleration(
     tan_theta: float, x_e: FloatArray | float, y_e: float, v0_mps: float, a_mps2: float
 ) -> FloatArray:
@@ -135,8 +138,7 @@ def peak_lateral_acceleration(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         vertex = np.where(np.abs(gamma) > 1e-15, -beta / (2.0 * gamma), 0.0)
     vertex = np.clip(vertex, 0.0, xe)
-    s = np.linspace(0.0, 1.0, 9)
-    pts = np.concatenate([xe[:, None] * s[None, :], vertex[:, None]], axis=1)  # (n, 10)
+    pts = np.concatenate([xe[:, None] * _FRACTIONS, vertex[:, None]], axis=1)  # (n, 10)
     c2b, c3b = c2[:, None], c3[:, None]
     ypp = 2.0 * c2b + 6.0 * c3b * pts
     yp = c1 + 2.0 * c2b * pts + 3.0 * c3b * pts**2

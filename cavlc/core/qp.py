@@ -38,6 +38,8 @@ FloatArray = NDArray[np.float64]
 #: Largest constraint violation accepted in a solution [same units as h].
 DEFAULT_TOLERANCE = 1e-6
 
+_max, _sum = np.maximum.reduce, np.add.reduce  # NaN-propagating, without np.max/np.sum's Python wrappers
+
 
 class QPStatus(enum.Enum):
     """What came of a solve."""
@@ -92,15 +94,17 @@ class QPResult:
 
 
 def constraint_residual(qp: QP, x: FloatArray) -> float:
-    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` (0 when all hold)."""
-    worst = 0.0
+    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` (0 when all hold; NaN if any term is NaN)."""
+    # ufunc reductions directly: this runs once per QP, and np.max's wrappers cost more than the work
+    terms = [0.0]
     if qp.G is not None and qp.h is not None and qp.G.shape[0] > 0:
-        worst = max(worst, float(np.max(qp.G @ x - qp.h)))
+        terms.append(float(_max(qp.G @ x - qp.h)))
     if qp.lb is not None:
-        worst = max(worst, float(np.max(qp.lb - x)))
+        terms.append(float(_max(qp.lb - x)))
     if qp.ub is not None:
-        worst = max(worst, float(np.max(x - qp.ub)))
-    return worst
+        terms.append(float(_max(x - qp.ub)))
+    worst = max(terms)
+    return math.nan if any(math.isnan(t) for t in terms) else worst
 
 
 def validate(qp: QP, matrices: bool = True) -> str | None:
@@ -135,8 +139,26 @@ def validate(qp: QP, matrices: bool = True) -> str | None:
     return None
 
 
+def _vectors_ok(qp: QP, n: int, m: int) -> bool:
+    """The quick check for a QP of a known structure (``P`` and ``G`` already validated):
+    ``q``, ``h``, ``lb``, ``ub`` have the structure's shapes, ``q`` is finite and none is NaN.
+
+    ``False`` only means "run :func:`validate`", which says what is wrong. Sums
+    stand in for elementwise tests: a NaN anywhere makes the sum NaN (a false
+    alarm from ``inf - inf`` or an overflow only costs the full check).
+    """
+    q, h, lb, ub = qp.q, qp.h, qp.lb, qp.ub
+    if q.shape != (n,) or not math.isfinite(_sum(q)):
+        return False
+    if m and (h is None or h.shape != (m,) or math.isnan(_sum(h))):
+        return False
+    return (lb is None or (lb.shape == (n,) and not math.isnan(_sum(lb)))) and (
+        ub is None or (ub.shape == (n,) and not math.isnan(_sum(ub)))
+    )
+
+
 def _bounds_conflict(qp: QP, tolerance: float) -> bool:
-    return qp.lb is not None and qp.ub is not None and bool(np.any(qp.lb > qp.ub + tolerance))
+    return qp.lb is not None and qp.ub is not None and bool((qp.lb > qp.ub + tolerance).any())
 
 
 def _checked(
@@ -149,13 +171,13 @@ def _checked(
     message: str = "",
 ) -> QPResult:
     """Accept ``x`` only if the backend solved it and the residual is below ``tolerance``."""
-    if x is None or not np.all(np.isfinite(x)):
+    if x is None or not math.isfinite(_sum(x)):  # a sum of finite x overflows only for garbage
         bad = QPStatus.NUMERICAL if status is QPStatus.SOLVED else status
         return QPResult(None, bad, iterations, elapsed_s, math.nan, message or "no finite x")
     res = constraint_residual(qp, x)
     if status is not QPStatus.SOLVED:
         return QPResult(None, status, iterations, elapsed_s, res, message)
-    if res > tolerance:
+    if not res <= tolerance:  # NaN too
         return QPResult(
             None, QPStatus.NUMERICAL, iterations, elapsed_s, res, f"residual {res:.3g} above tolerance {tolerance:.3g}"
         )
@@ -176,6 +198,10 @@ def _piqp_status(status: Any) -> QPStatus:
     return QPStatus.ERROR
 
 
+def _writable(a: FloatArray | None) -> FloatArray | None:
+    return a if a is None or a.flags.writeable else a.copy()
+
+
 def solve_with_qpsolvers(
     qp: QP, backend: str, options: Mapping[str, Any] | None = None, tolerance: float = DEFAULT_TOLERANCE
 ) -> QPResult:
@@ -189,7 +215,10 @@ def solve_with_qpsolvers(
     try:
         import qpsolvers
 
-        problem = qpsolvers.Problem(qp.P, qp.q, qp.G, qp.h, None, None, qp.lb, qp.ub)
+        # writable copies of shared read-only arrays (cached by the MPC): some backends' bindings
+        # (daqp) refuse read-only buffers, and none may change what other QPs share
+        P, q, G, h, lb, ub = (_writable(a) for a in (qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub))
+        problem = qpsolvers.Problem(P, q, G, h, None, None, lb, ub)
         sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
     except Exception as exc:  # a backend failure is a status, never an exception
         return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}")
@@ -231,10 +260,11 @@ class NativePiqp:
         return solver
 
     def solve(self, qp: QP) -> QPResult:
-        known = qp.structure_key is not None and qp.structure_key in self._solvers
-        problem_error = validate(qp, matrices=not known)
-        if problem_error is not None:
-            return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
+        cached = self._solvers.get(qp.structure_key) if qp.structure_key is not None else None
+        if cached is None or not _vectors_ok(qp, *cached[1]):
+            problem_error = validate(qp, matrices=cached is None)
+            if problem_error is not None:
+                return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
         if _bounds_conflict(qp, self.tolerance):
             return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
         t0 = time.perf_counter()
@@ -253,7 +283,6 @@ class NativePiqp:
 
     def _setup_or_update_and_solve(self, qp: QP) -> Any:
         n, m = qp.n, qp.m
-        G = None if qp.G is None else np.asfortranarray(qp.G)
         key = qp.structure_key
         cached = self._solvers.get(key) if key is not None else None
         if cached is not None and cached[1] == (n, m):
@@ -262,6 +291,7 @@ class NativePiqp:
             solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
         else:
             solver = self._new_solver()
+            G = None if qp.G is None else np.asfortranarray(qp.G)
             solver.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
             if key is not None:
                 self._solvers[key] = (solver, (n, m))
