@@ -124,9 +124,10 @@ def peak_lateral_acceleration(
 ) -> FloatArray:
     r"""Peak :math:`|\ddot y|` [m/s^2] along the cubic to ``(x_e, y_e)`` driven at ``v0 + a t``.
 
-    Vectorised over ``x_e``. The quadratic in ``x`` is evaluated at both
-    ends, at its vertex and on a few interior points (the interior points
-    only matter when ``a < 0`` clamps the speed at 0).
+    Vectorised over ``x_e``. While the speed stays positive, ``ydd`` is a
+    quadratic in ``x``, so its peak is at an end or at the vertex; only when
+    ``a < 0`` clamps the speed at 0 before some ``x_e`` are a few interior
+    points evaluated too.
     """
     xe = np.atleast_1d(np.asarray(x_e, dtype=np.float64))
     c1 = tan_theta
@@ -138,7 +139,10 @@ def peak_lateral_acceleration(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         vertex = np.where(np.abs(gamma) > 1e-15, -beta / (2.0 * gamma), 0.0)
     vertex = np.clip(vertex, 0.0, xe)
-    pts = np.concatenate([xe[:, None] * _FRACTIONS, vertex[:, None]], axis=1)  # (n, 10)
+    if a_mps2 >= 0.0 or v0_mps**2 + 2.0 * a_mps2 * float(xe.max()) > 0.0:
+        pts = np.stack([np.zeros_like(xe), xe, vertex], axis=1)  # (n, 3): ends and vertex
+    else:
+        pts = np.concatenate([xe[:, None] * _FRACTIONS, vertex[:, None]], axis=1)  # (n, 10)
     c2b, c3b = c2[:, None], c3[:, None]
     ypp = 2.0 * c2b + 6.0 * c3b * pts
     yp = c1 + 2.0 * c2b * pts + 3.0 * c3b * pts**2

@@ -47,6 +47,30 @@ def test_eq2_is_the_peak_for_a_straight_start_at_constant_speed() -> None:
     assert math.isclose(float(peak_lateral_acceleration(0.0, xf, ye, v, 0.0)[0]), A_LAT, rel_tol=1e-9)
 
 
+@settings(max_examples=150, deadline=None)
+@given(
+    theta=st.floats(-0.2, 0.2),
+    x_e=st.lists(st.floats(1.0, 250.0), min_size=1, max_size=6),
+    y_e=st.floats(-7.4, 7.4),
+    v=st.floats(0.5, 40.0),
+    a=st.floats(-8.0, 3.0),
+)
+def test_peak_lateral_acceleration_is_the_max_along_the_path(
+    theta: float, x_e: list[float], y_e: float, v: float, a: float
+) -> None:
+    """Against a dense brute-force grid, both with and without the speed clamped at 0."""
+    xe = np.array(x_e)
+    got = peak_lateral_acceleration(math.tan(theta), xe, y_e, v, a)
+    for k, x_end in enumerate(xe):
+        c1, c2, c3 = cubic_coefficients(math.tan(theta), float(x_end), y_e)
+        x = np.linspace(0.0, x_end, 20001)
+        ydd = (2 * c2 + 6 * c3 * x) * np.maximum(v * v + 2 * a * x, 0.0) + (c1 + 2 * c2 * x + 3 * c3 * x * x) * a
+        brute = float(np.max(np.abs(ydd)))
+        # the grid may miss the exact peak by a little; the method may not miss it at all
+        assert got[k] >= brute * (1 - 1e-12) - 1e-12
+        assert got[k] <= brute * (1 + 1e-3) + 1e-9
+
+
 @settings(max_examples=40, deadline=None)
 @given(v=st.floats(10.0, 40.0), a=st.floats(0.0, 3.024), theta=st.floats(0.0, 0.1))
 def test_plan_respects_the_lateral_bound_along_its_speed_profile(v: float, a: float, theta: float) -> None:
