@@ -116,18 +116,16 @@ def time_to_travel(v0_mps: float, a_mps2: float, d_m: float) -> float:
     return (-v0_mps + math.sqrt(disc)) / a_mps2
 
 
-_FRACTIONS = np.linspace(0.0, 1.0, 9)[None, :]  # where along the cubic peak_lateral_acceleration looks
-
-
 def peak_lateral_acceleration(
     tan_theta: float, x_e: FloatArray | float, y_e: float, v0_mps: float, a_mps2: float
 ) -> FloatArray:
     r"""Peak :math:`|\ddot y|` [m/s^2] along the cubic to ``(x_e, y_e)`` driven at ``v0 + a t``.
 
-    Vectorised over ``x_e``. While the speed stays positive, ``ydd`` is a
-    quadratic in ``x``, so its peak is at an end or at the vertex; only when
-    ``a < 0`` clamps the speed at 0 before some ``x_e`` are a few interior
-    points evaluated too.
+    Vectorised over ``x_e``. With :math:`v^2 = v_0^2 + 2 a x`,
+    :math:`\ddot y = y''(x) v^2 + y'(x) a` is a quadratic in ``x``, so its
+    peak is at an end or at the vertex of the part actually driven: up to
+    ``x_e``, or up to where a braking TCAV stops if that comes first (it
+    never drives the rest; the planner's candidates never reach past it).
     """
     xe = np.atleast_1d(np.asarray(x_e, dtype=np.float64))
     c1 = tan_theta
@@ -136,13 +134,10 @@ def peak_lateral_acceleration(
     # ydd(x) = alpha + beta x + gamma x^2 while v^2 = v0^2 + 2 a x >= 0
     beta = 6.0 * c3 * v0_mps**2 + 6.0 * a_mps2 * c2
     gamma = 15.0 * a_mps2 * c3
+    x_hi = xe if a_mps2 >= 0.0 else np.minimum(xe, v0_mps**2 / (-2.0 * a_mps2))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         vertex = np.where(np.abs(gamma) > 1e-15, -beta / (2.0 * gamma), 0.0)
-    vertex = np.clip(vertex, 0.0, xe)
-    if a_mps2 >= 0.0 or v0_mps**2 + 2.0 * a_mps2 * float(xe.max()) > 0.0:
-        pts = np.stack([np.zeros_like(xe), xe, vertex], axis=1)  # (n, 3): ends and vertex
-    else:
-        pts = np.concatenate([xe[:, None] * _FRACTIONS, vertex[:, None]], axis=1)  # (n, 10)
+    pts = np.stack([np.zeros_like(xe), x_hi, np.clip(vertex, 0.0, x_hi)], axis=1)  # (n, 3): ends and vertex
     c2b, c3b = c2[:, None], c3[:, None]
     ypp = 2.0 * c2b + 6.0 * c3b * pts
     yp = c1 + 2.0 * c2b * pts + 3.0 * c3b * pts**2

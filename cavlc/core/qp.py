@@ -24,6 +24,7 @@ Two paths:
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import time
 from collections.abc import Hashable, Mapping
@@ -233,6 +234,21 @@ def solve_with_qpsolvers(
     return _checked(qp, x, status, iterations, elapsed, tolerance)
 
 
+@functools.cache
+def _piqp_setting_names() -> frozenset[str]:
+    import piqp
+
+    settings = piqp.DenseSolver().settings
+    return frozenset(k for k in dir(settings) if not k.startswith("_"))
+
+
+@functools.cache
+def _qpsolvers_backends() -> frozenset[str]:
+    import qpsolvers
+
+    return frozenset(qpsolvers.available_solvers)
+
+
 class NativePiqp:
     """``piqp.DenseSolver`` kept per QP structure: setup once, then update + solve.
 
@@ -246,8 +262,7 @@ class NativePiqp:
         self._piqp = piqp
         self.options = dict(options or {})
         self.tolerance = tolerance
-        probe = piqp.DenseSolver()
-        unknown = sorted(k for k in self.options if not hasattr(probe.settings, k))
+        unknown = sorted(k for k in self.options if k not in _piqp_setting_names())
         if unknown:
             raise ValueError(f"unknown piqp settings {unknown}; expected names of piqp.DenseSolver().settings")
         self._solvers: dict[Hashable, tuple[Any, tuple[int, int]]] = {}
@@ -320,12 +335,8 @@ class QPSolver:
         native: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
     ) -> None:
-        import qpsolvers
-
-        if backend not in qpsolvers.available_solvers:
-            raise ValueError(
-                f"QP backend {backend!r} is not installed; installed: {sorted(qpsolvers.available_solvers)}"
-            )
+        if backend not in _qpsolvers_backends():
+            raise ValueError(f"QP backend {backend!r} is not installed; installed: {sorted(_qpsolvers_backends())}")
         self.backend = backend
         self.options = dict(options or {})
         self.tolerance = tolerance

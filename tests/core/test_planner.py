@@ -58,12 +58,13 @@ def test_eq2_is_the_peak_for_a_straight_start_at_constant_speed() -> None:
 def test_peak_lateral_acceleration_is_the_max_along_the_path(
     theta: float, x_e: list[float], y_e: float, v: float, a: float
 ) -> None:
-    """Against a dense brute-force grid, both with and without the speed clamped at 0."""
+    """Against a dense brute-force grid over the part driven (to the end, or to where braking stops)."""
     xe = np.array(x_e)
     got = peak_lateral_acceleration(math.tan(theta), xe, y_e, v, a)
     for k, x_end in enumerate(xe):
         c1, c2, c3 = cubic_coefficients(math.tan(theta), float(x_end), y_e)
-        x = np.linspace(0.0, x_end, 20001)
+        x_stop = math.inf if a >= 0 else v * v / (-2 * a)
+        x = np.linspace(0.0, min(float(x_end), x_stop), 20001)
         ydd = (2 * c2 + 6 * c3 * x) * np.maximum(v * v + 2 * a * x, 0.0) + (c1 + 2 * c2 * x + 3 * c3 * x * x) * a
         brute = float(np.max(np.abs(ydd)))
         # the grid may miss the exact peak by a little; the method may not miss it at all
