@@ -218,8 +218,9 @@ def solve_with_qpsolvers(
 
         # writable copies of shared read-only arrays (cached by the MPC): some backends' bindings
         # (daqp) refuse read-only buffers, and none may change what other QPs share
-        P, q, G, h, lb, ub = (_writable(a) for a in (qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub))
-        problem = qpsolvers.Problem(P, q, G, h, None, None, lb, ub)
+        G, h, lb, ub = (_writable(a) for a in (qp.G, qp.h, qp.lb, qp.ub))
+        P = qp.P if qp.P.flags.writeable else qp.P.copy()
+        problem = qpsolvers.Problem(P, qp.q.copy(), G, h, None, None, lb, ub)
         sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
     except Exception as exc:  # a backend failure is a status, never an exception
         return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}")
