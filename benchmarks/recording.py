@@ -13,15 +13,20 @@ half a second once per process, is not counted), ``run_scenario`` alone and
 ``Recorder.finish`` (columns sent, file flushed, footer written, renamed:
 everything a user of ``cavlc run`` waits for), alternating the two so that a
 change of load (the machine may be shared) hits both alike, and prints the
-medians and their ratio. Target: ratio <= 1.5.
+medians and their ratio, and the time added in milliseconds. Target: ratio
+<= 1.5. Each is also timed in CPU time of the process (``time.process_time``,
+every thread of it, Rerun's included): on a shared machine the wall clock
+of a 10 ms run moves with the others' load, the CPU time much less.
 
 It also prints Rerun's fixed floor for each run: an empty recording of the
-same blueprint (stream, ``save`` with the embedded blueprint, ``flush``,
-``disconnect``), no data at all; ``(without + floor) / without`` is the best
-ratio any recording with that blueprint could reach.
+same blueprint as ``Recorder`` opens and closes it (stream, ``save`` with the
+embedded blueprint, recording name, ``disconnect``, rename), no data at all;
+``(without + floor) / without`` is the best ratio any recording with that
+blueprint could reach.
 
 ``--json PATH`` writes ``{"recording_ratio": <worst ratio of the runs>,
-"runs": {name: {...per-run figures...}}}``.
+"runs": {name: {...per-run figures...}}, "loadavg_before": [...],
+"loadavg_after": [...]}``.
 """
 
 from __future__ import annotations
@@ -72,6 +77,13 @@ def dense() -> Scenario:
     )
 
 
+def _timed(fn: Any, *args: Any) -> tuple[float, float]:
+    """Wall-clock and CPU time (this process, all its threads) of ``fn(*args)`` [s]."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn(*args)
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
 def plain(scenario: Scenario) -> float:
     t0 = time.perf_counter()
     run_scenario(scenario)
@@ -85,22 +97,25 @@ def recorded(scenario: Scenario, out: Path) -> float:
     return time.perf_counter() - t0
 
 
-def floor(scenario: Scenario, out: Path) -> float:
-    """Rerun's fixed cost with this run's blueprint: stream, save + blueprint, flush, close, rename; no data."""
+def floor(scenario: Scenario, out: Path) -> tuple[float, float]:
+    """Rerun's fixed cost with this run's blueprint, as ``Recorder`` opens and closes a file: stream,
+    save + blueprint, recording name, disconnect, rename; no data. Wall-clock and CPU time [s]."""
     recorder = Recorder(scenario, out)
     result = run_scenario(scenario, recorder)
-    bounds = recorder.bounds(recorder.frames(result))
+    bounds = recorder.bounds(recorder.recorded(result))
     import rerun as rr
 
     tmp = out.with_suffix(".part")
-    t0 = time.perf_counter()
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recorder.recording_id)
-    rec.set_log_time_enabled(False)
-    rec.save(tmp, default_blueprint=blueprint(bounds))
-    rec.flush()
-    rec.disconnect()
-    os.replace(tmp, out)
-    return time.perf_counter() - t0
+
+    def empty() -> None:
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=recorder.recording_id)
+        rec.set_log_time_enabled(False)
+        rec.save(tmp, default_blueprint=blueprint(bounds))
+        rec.send_recording_name(scenario.name)
+        rec.disconnect()
+        os.replace(tmp, out)
+
+    return _timed(empty)
 
 
 def measure(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
@@ -109,19 +124,31 @@ def measure(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
     recorded(scenario, out)
     without, with_ = [], []
     for _ in range(repeats):  # alternating: a change of load hits both alike
-        without.append(plain(scenario))
-        with_.append(recorded(scenario, out))
+        without.append(_timed(run_scenario, scenario))
+        with_.append(_timed(recorded, scenario, out))
     size = out.stat().st_size
     floors = [floor(scenario, tmp / "floor.rrd") for _ in range(repeats)]
-    w, r, f = statistics.median(without), statistics.median(with_), statistics.median(floors)
+
+    def med(xs: list[tuple[float, float]], k: int) -> float:
+        return statistics.median(x[k] for x in xs)
+
+    w, r, f = med(without, 0), med(with_, 0), med(floors, 0)
+    wc, rc, fc = med(without, 1), med(with_, 1), med(floors, 1)
+    steps = run_scenario(scenario).steps
     return {
-        "steps": run_scenario(scenario).steps,
+        "steps": steps,
         "without_ms": w * 1e3,
         "with_ms": r * 1e3,
         "ratio": r / w,
         "added_ms": (r - w) * 1e3,
         "floor_ms": f * 1e3,
         "floor_ratio": (w + f) / w,
+        # CPU time of this process: what the recording costs, less sensitive to other processes' load
+        "without_cpu_ms": wc * 1e3,
+        "with_cpu_ms": rc * 1e3,
+        "cpu_ratio": rc / wc,
+        "added_cpu_ms": (rc - wc) * 1e3,
+        "floor_cpu_ms": fc * 1e3,
         "file_kib": size / 1024,
         "repeats": repeats,
     }
@@ -140,6 +167,7 @@ def main() -> None:
         dense(),
     ]
     runs: dict[str, dict[str, Any]] = {}
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         recorded(cases[0], Path(tmp) / "warmup.rrd")  # imports rerun
@@ -149,13 +177,17 @@ def main() -> None:
             print(
                 f"{scenario.name} ({m['steps']} steps): without {m['without_ms']:.1f} ms, with {m['with_ms']:.1f} ms "
                 f"(medians of {args.repeats}), ratio {m['ratio']:.2f}x (+{m['added_ms']:.1f} ms); "
-                f"Rerun's floor {m['floor_ms']:.1f} ms (empty recording with the blueprint: "
-                f"best ratio {m['floor_ratio']:.2f}x); file {m['file_kib']:.0f} KiB"
+                f"CPU {m['without_cpu_ms']:.1f} / {m['with_cpu_ms']:.1f} ms, {m['cpu_ratio']:.2f}x "
+                f"(+{m['added_cpu_ms']:.1f} ms); Rerun's floor {m['floor_ms']:.1f} ms, CPU {m['floor_cpu_ms']:.1f} ms "
+                f"(empty recording with the blueprint: best ratio {m['floor_ratio']:.2f}x); "
+                f"file {m['file_kib']:.0f} KiB"
             )
     worst = max(m["ratio"] for m in runs.values())
-    print(f"worst ratio {worst:.2f}x (target <= 1.5x)")
+    load = os.getloadavg()
+    print(f"worst ratio {worst:.2f}x (target <= 1.5x); load average {load[0]:.2f} (before: {load_before[0]:.2f})")
     if args.json is not None:
-        args.json.write_text(json.dumps({"recording_ratio": worst, "runs": runs}, indent=2) + "\n")
+        doc = {"recording_ratio": worst, "runs": runs, "loadavg_before": load_before, "loadavg_after": load}
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -4,24 +4,29 @@
 (:class:`cavlc.core.loop.Observer`): it only buffers the loop's
 :class:`~cavlc.core.loop.StepRecord` and :class:`~cavlc.core.loop.Event`
 objects while the run goes on. :meth:`Recorder.finish` turns the buffers into
-columns and sends them at once (``send_columns`` with the ``step`` and
-``sim_time`` timelines), logs the static things once (road, scenario,
-versions, series styles), embeds the blueprint (:func:`blueprint`, built apart
-from the logging code) and moves the file into place. Entity paths, colours,
-margins and orientation are documented in ``docs/recording.md``.
+arrays (:class:`Recorded`, one pass over the rows), builds every entity's
+columns with numpy and sends them in three record batches (the per-step data
+on the ``step`` and ``sim_time`` timelines, the static data, the events):
+Rerun splits a batch into one chunk per entity, so the cost is a handful of
+calls from Python, not one per entity. It embeds the blueprint
+(:func:`blueprint`, built apart from the logging code) and moves the file into
+place. Entity paths, colours, margins, orientation and the cost are
+documented in ``docs/recording.md``.
 
-This is the only module of cavlc that imports Rerun, and it does so inside
-:meth:`Recorder.finish`, so importing it is cheap.
+This is the only module of cavlc that imports Rerun (and pyarrow, which Rerun
+brings), and it does so inside :meth:`Recorder.finish`, so importing it is
+cheap.
 
 Files are written beside their target and renamed into place after the
-stream is flushed and closed: a run that fails or is killed never leaves a
-file under the target name.
+stream is closed: a run that fails or is killed never leaves a file under the
+target name.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import operator
 import os
 import platform
 import shutil
@@ -47,6 +52,7 @@ if TYPE_CHECKING:
     import rerun.blueprint as rrb
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 APPLICATION_ID = "cavlc"
 
@@ -136,9 +142,13 @@ def margins(row: VehicleRow, ref: VehicleRow, scenario: Scenario) -> Margins:
 
 def status_code(row: VehicleRow) -> int:
     """The ``status`` series value of a trace row (see the code tables above)."""
-    if row.role == "TCAV":
-        return 3 if row.status.startswith("fallback") else TCAV_STATUS_CODES.get(row.status, 1)
-    return CHDV_STATUS_CODES[row.status]
+    return _status_code(row.role, row.status)
+
+
+def _status_code(role: str, status: str) -> int:
+    if role == "TCAV":
+        return 3 if status.startswith("fallback") else TCAV_STATUS_CODES.get(status, 1)
+    return CHDV_STATUS_CODES[status]
 
 
 def road_y(y_m: float | NDArray[np.floating[Any]]) -> Any:
@@ -146,16 +156,143 @@ def road_y(y_m: float | NDArray[np.floating[Any]]) -> Any:
     return -np.asarray(y_m, dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class _Frame:
-    """One recorded step: the vehicles drawn, the plans, and the plotted values."""
+_ROW_FIELDS = ("vehicle", "role", "lane_change", "phase", "status", "x", "y", "v", "a", "jerk", "slack")
 
-    step: int
-    t: float
-    rows: tuple[VehicleRow, ...]
-    plan_x_m: FloatArray  # TCAV, k = 0..Np (0: the current position)
-    plan_y_m: FloatArray
-    chdv_plan_x_m: dict[str, FloatArray]  # role -> k = 0..Np
+
+@dataclass(frozen=True)
+class Recorded:
+    """The recorded steps as flat arrays, made in one pass over the loop's rows.
+
+    A *frame* is one recorded step (every ``StepRecord``, then the run's final state when it is
+    later); a *row* is one vehicle drawn at a frame (frame-major, in the loop's row order, the
+    TCAV first). Strips (the TCAV's plan, the CHDVs' predictions) are points in view
+    coordinates ``(x, -y)`` with a length per strip (see :func:`road_y`).
+    """
+
+    step: IntArray  # (F,) per frame
+    t_s: FloatArray  # (F,) [s]
+    counts: IntArray  # (F,) rows per frame
+    frame: IntArray  # (R,) frame of each row
+    vehicle: list[str]  # (R,)
+    role: list[str]  # (R,)
+    lane_change: IntArray  # (R,)
+    live: NDArray[np.bool_]  # (R,) an applied input (phase neither final nor released)
+    status: FloatArray  # (R,) the status code (see CHDV_STATUS_CODES, TCAV_STATUS_CODES)
+    x: FloatArray  # (R,) [m]
+    y: FloatArray  # (R,) [m]
+    v: FloatArray  # (R,) [m/s]
+    a: FloatArray  # (R,) [m/s^2]
+    jerk: FloatArray  # (R,) [m/s^3]
+    slack: FloatArray  # (R,) [m/s]
+    tcav_x: FloatArray  # (F,) [m]
+    plan_points: FloatArray  # (P, 2) the TCAV's plans, k = 0..Np (0: its position)
+    plan_counts: IntArray  # (F,) points of the frame's plan (0: none)
+    pred_points: FloatArray  # (Q, 2) the CHDVs' predictions, k = 0..Np, on their lanes
+    pred_lengths: IntArray  # (S,) points per prediction
+    pred_frame: IntArray  # (S,) frame of each prediction
+    pred_row: IntArray  # (S,) row (the CHDV) of each prediction
+
+    @property
+    def frames(self) -> int:
+        return len(self.step)
+
+    @property
+    def pred_counts(self) -> IntArray:
+        """Predictions per frame."""
+        return np.bincount(self.pred_frame, minlength=self.frames).astype(np.int64)
+
+    @staticmethod
+    def of(steps: Sequence[StepRecord], final: Sequence[VehicleRow] = ()) -> Recorded:
+        """The arrays of ``steps`` and, when given, the final state's rows (one more frame)."""
+        frames_rows = [r.rows for r in steps] + ([tuple(final)] if final else [])
+        counts = np.array([len(rows) for rows in frames_rows], dtype=np.int64)
+        flat = [row for rows in frames_rows for row in rows]
+        get = operator.attrgetter(*_ROW_FIELDS)
+        cols = list(zip(*map(get, flat), strict=True)) if flat else [()] * len(_ROW_FIELDS)
+        vehicle, role, lane_change, phase, status, x, y, v, a, jerk, slack = cols
+        frame = np.repeat(np.arange(len(frames_rows), dtype=np.int64), counts)
+        live = np.array([p not in ("final", "released") for p in phase], dtype=bool)
+        xs, ys = np.array(x, dtype=np.float64), np.array(y, dtype=np.float64)
+        is_tcav = np.array([r == "TCAV" for r in role], dtype=bool)
+        tcav_x = np.full(len(frames_rows), np.nan)
+        tcav_x[frame[is_tcav]] = xs[is_tcav]
+        tcav_y = np.full(len(frames_rows), np.nan)
+        tcav_y[frame[is_tcav]] = ys[is_tcav]
+        # the TCAV's plan from its position, then k = 1..Np
+        with_plan = np.array([f for f, r in enumerate(steps) if len(r.plan_x_m)], dtype=np.int64)
+        plan_points, plan_lengths = _strips(
+            tcav_x[with_plan],
+            tcav_y[with_plan],
+            [steps[f].plan_x_m for f in with_plan.tolist()],
+            [steps[f].plan_y_m for f in with_plan.tolist()],
+        )
+        plan_counts = np.zeros(len(frames_rows), dtype=np.int64)
+        plan_counts[with_plan] = plan_lengths
+        # each CHDV's prediction from its position, on its lane
+        pred_x0, pred_y, pred_rest, pred_frame, pred_row = [], [], [], [], []
+        i = 0
+        for f, r in enumerate(steps):
+            plans = r.chdv_plan_x_m
+            for row in r.rows:
+                rest = plans.get(row.role)
+                if rest is not None:
+                    pred_x0.append(row.x)
+                    pred_y.append(row.y)
+                    pred_rest.append(rest)
+                    pred_frame.append(f)
+                    pred_row.append(i)
+                i += 1
+        pred_points, pred_lengths = _strips(np.array(pred_x0), np.array(pred_y), pred_rest, None)
+        return Recorded(
+            step=np.array([r.step for r in steps] + ([final[0].step] if final else []), dtype=np.int64),
+            t_s=np.array([r.t for r in steps] + ([final[0].t] if final else []), dtype=np.float64),
+            counts=counts,
+            frame=frame,
+            vehicle=list(vehicle),
+            role=list(role),
+            lane_change=np.array(lane_change, dtype=np.int64),
+            live=live,
+            status=np.array(
+                [_status_code(r, s) if ok else np.nan for r, s, ok in zip(role, status, live.tolist(), strict=True)],
+                dtype=np.float64,
+            ),
+            x=xs,
+            y=ys,
+            v=np.array(v, dtype=np.float64),
+            a=np.array(a, dtype=np.float64),
+            jerk=np.array(jerk, dtype=np.float64),
+            slack=np.array(slack, dtype=np.float64),
+            tcav_x=tcav_x,
+            plan_points=plan_points,
+            plan_counts=plan_counts,
+            pred_points=pred_points,
+            pred_lengths=pred_lengths,
+            pred_frame=np.array(pred_frame, dtype=np.int64),
+            pred_row=np.array(pred_row, dtype=np.int64),
+        )
+
+
+def _strips(
+    x0: FloatArray, y0: FloatArray, rest_x: Sequence[FloatArray], rest_y: Sequence[FloatArray] | None
+) -> tuple[FloatArray, IntArray]:
+    """Strips from ``(x0[i], y0[i])`` on through ``(rest_x[i], rest_y[i])`` (``rest_y`` None: at ``y0[i]``), as
+    view points (P, 2) and a length per strip; one numpy operation when the strips have one length."""
+    lengths = np.array([len(r) + 1 for r in rest_x], dtype=np.int64)
+    if len(lengths) == 0:
+        return np.zeros((0, 2)), lengths
+    if np.all(lengths == lengths[0]):
+        xs = np.column_stack([x0, np.array(rest_x, dtype=np.float64)])
+        if rest_y is None:
+            ys = np.repeat(y0[:, None], lengths[0], axis=1)
+        else:
+            ys = np.column_stack([y0, np.array(rest_y, dtype=np.float64)])
+        return np.column_stack([xs.ravel(), -ys.ravel()]), lengths
+    xs_flat = np.concatenate([np.concatenate([[a], r]) for a, r in zip(x0, rest_x, strict=True)])
+    if rest_y is None:
+        ys_flat = np.repeat(y0, lengths)
+    else:
+        ys_flat = np.concatenate([np.concatenate([[a], r]) for a, r in zip(y0, rest_y, strict=True)])
+    return np.column_stack([xs_flat, -ys_flat]), lengths
 
 
 @dataclass(frozen=True)
@@ -178,6 +315,8 @@ def blueprint(b: ViewBounds, plots: str = "margins") -> rrb.Blueprint:
     y_range = (-(b.lanes - 0.5) * w - 1.0, 0.5 * w + 1.0)  # view y (lane 0 at the bottom)
     follow = rrb.Spatial2DView(
         origin=RELATIVE,
+        # the road's entities, seen through the transform of the TCAV's frame, but boxes of its own (_log_vehicles)
+        contents=["/road/**", f"- {WORLD}/vehicles"],
         name="Road in the TCAV's frame (x − x_TCAV)",
         visual_bounds=rrb.VisualBounds2D(x_range=(-b.ahead_m, b.ahead_m), y_range=y_range),
     )
@@ -297,33 +436,20 @@ class Recorder:
         self._events.append(event)
 
     # ---- writing ---------------------------------------------------------------------------------
-    def frames(self, result: RunResult | None = None) -> list[_Frame]:
+    def recorded(self, result: RunResult | None = None) -> Recorded:
         """The recorded steps; with ``result``, also its final state (the rows after the last step)."""
-        out = []
-        for r in self._steps:
-            tcav = next(row for row in r.rows if row.role == "TCAV")
-            px = np.concatenate([[tcav.x], r.plan_x_m])
-            py = np.concatenate([[tcav.y], r.plan_y_m])
-            chdv = {
-                row.role: np.concatenate([[row.x], r.chdv_plan_x_m[row.role]])
-                for row in r.rows
-                if row.role in r.chdv_plan_x_m
-            }
-            out.append(_Frame(r.step, r.t, r.rows, px, py, chdv))
-        if result is not None:
-            last = _final_rows(result)
-            if last and (not out or last[0].step > out[-1].step):
-                empty = np.zeros(0)
-                out.append(_Frame(last[0].step, last[0].t, last, empty, empty, {}))
-        return out
+        last = _final_rows(result) if result is not None else ()
+        if last and self._steps and last[0].step <= self._steps[-1].step:
+            last = ()
+        return Recorded.of(self._steps, last)
 
     def finish(self, result: RunResult | None = None) -> Path:
         """Write the recording (the run's final state too, given ``result``) and move it into place."""
         if self._done:
             raise RecordingError(f"{self.path}: the recording was already written")
         self._done = True
-        frames = self.frames(result)
-        bounds = self.bounds(frames)
+        rec = self.recorded(result)
+        bounds = self.bounds(rec)
         target = self.path
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
@@ -333,8 +459,8 @@ class Recorder:
             raise RecordingError(f"{target}: cannot write the recording there ({exc.strerror or exc})") from None
         tmp = Path(tmp_name)
         try:
-            self._write(tmp, frames, bounds)
-            publish(tmp, target)  # only a complete file (flushed, footer written) gets the target's name
+            self._write(tmp, rec, bounds)
+            publish(tmp, target)  # only a complete file (footer written, stream closed) gets the target's name
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             raise RecordingError(f"{target}: cannot write the recording ({exc.strerror or exc})") from None
@@ -343,29 +469,39 @@ class Recorder:
             raise
         return target
 
-    def _write(self, path: Path, frames: Sequence[_Frame], bounds: ViewBounds) -> None:
+    def _write(self, path: Path, rec: Recorded, bounds: ViewBounds) -> None:
         import rerun as rr
 
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
-        rec.set_log_time_enabled(False)
-        rec.save(path, default_blueprint=blueprint(bounds))
-        rec.send_recording_name(self.scenario.name)
-        _log_documents(rec, self.scenario)
-        _log_road_views(rec, self.scenario, frames, bounds)
-        _log_series(rec, self.scenario, frames)
-        _log_events(rec, self._events)
-        rec.flush()
-        rec.disconnect()
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        stream.set_log_time_enabled(False)
+        stream.save(path, default_blueprint=blueprint(bounds))
+        stream.send_recording_name(self.scenario.name)
+        static = _Batch(1)
+        _log_documents(static, self.scenario)
+        if rec.frames:
+            steps = _Batch(rec.frames, step=rec.step, sim_time=_ns(rec.t_s))
+            _log_road_views(steps, static, self.scenario, rec, bounds)
+            _log_series(steps, self.scenario, rec)
+        else:
+            _log_road(static, bounds)
+        static.send(stream)
+        if rec.frames:
+            steps.send(stream)
+        _log_events(stream, self._events)
+        stream.disconnect()  # flushes, writes the footer and closes the file
 
-    def bounds(self, frames: Sequence[_Frame]) -> ViewBounds:
+    def bounds(self, rec: Recorded) -> ViewBounds:
         """Frames of the road views: every vehicle's position over the run, plus room for the circles."""
         sc = self.scenario
         R = sc.vehicle.buffer_radius_m
-        xs = [row.x for f in frames for row in f.rows] or [0.0]
-        spread = [abs(row.x - _tcav(f.rows).x) for f in frames for row in f.rows] or [0.0]
         pad = R + 2.0
-        ahead = min(max(max(spread) + pad, 30.0), 150.0)
-        return ViewBounds(min(xs) - pad, max(xs) + pad, ahead, sc.road.lanes, sc.road.lane_width_m)
+        if len(rec.x) == 0:
+            return ViewBounds(-pad, pad, 30.0, sc.road.lanes, sc.road.lane_width_m)
+        spread = float(np.max(np.abs(rec.x - rec.tcav_x[rec.frame])))
+        ahead = min(max(spread + pad, 30.0), 150.0)
+        return ViewBounds(
+            float(rec.x.min()) - pad, float(rec.x.max()) + pad, ahead, sc.road.lanes, sc.road.lane_width_m
+        )
 
 
 def _final_rows(result: RunResult) -> tuple[VehicleRow, ...]:
@@ -386,20 +522,18 @@ def _py(value: Any) -> Any:
     return value.item() if hasattr(value, "item") else value
 
 
-def _tcav(rows: Sequence[VehicleRow]) -> VehicleRow:
-    return next(r for r in rows if r.role == "TCAV")
-
-
-def _ns(t_s: Sequence[float]) -> NDArray[np.timedelta64]:
+def _ns(t_s: Sequence[float] | FloatArray) -> NDArray[np.timedelta64]:
     """Times [s] as nanosecond durations (one array: Rerun converts a list element by element)."""
     return np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype("timedelta64[ns]")
 
 
-def _times(frames: Sequence[_Frame]) -> list[Any]:
-    import rerun as rr
-
-    steps = np.array([f.step for f in frames], dtype=np.int64)
-    return [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=_ns([f.t for f in frames]))]
+def _packed(rgba: Any) -> NDArray[np.uint32]:
+    """Colours ``(r, g, b[, a])`` as packed ``0xRRGGBBAA``, Rerun's own encoding of a colour."""
+    c = np.asarray(rgba, dtype=np.uint32)
+    c = c.reshape(-1, c.shape[-1])
+    alpha = c[:, 3] if c.shape[1] == 4 else np.uint32(255)
+    out = (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | alpha
+    return out.astype(np.uint32)
 
 
 def _colours(scenario: Scenario) -> dict[str, tuple[int, int, int]]:
@@ -411,7 +545,137 @@ def _colours(scenario: Scenario) -> dict[str, tuple[int, int, int]]:
     return out
 
 
-def _log_documents(rec: Any, scenario: Scenario) -> None:
+# ---- the record batches ----------------------------------------------------------------------------
+class _Batch:
+    """Columns of many entities over the same rows, sent at once (``RecordingStream.send_record_batch``).
+
+    Rerun splits a batch into one chunk per entity path (``rerun.chunk.Chunk.from_record_batch``),
+    so a whole recording is a few calls from Python instead of a ``log`` or ``send_columns`` per
+    entity. Each column is an Arrow list array, one list per row, of the component's own Arrow type
+    (``rerun.components.<Type>.arrow_type()``), named and tagged after Rerun's descriptor
+    (``rerun.<Archetype>.descriptor_<field>()``). With an index (``step=``, ``sim_time=``; a sequence
+    is int64, a duration ``timedelta64[ns]``) the rows are temporal; without, the batch is static
+    (one row).
+    """
+
+    def __init__(self, rows: int, **index: Any) -> None:
+        import pyarrow as pa
+
+        self.rows = rows
+        self.static = not index
+        self.fields: list[Any] = []
+        self.arrays: list[Any] = []
+        self._uniform: dict[int, Any] = {}  # values per row -> offsets
+        for name, values in index.items():
+            array = pa.array(values)
+            meta = {b"rerun:kind": b"index", b"rerun:index_name": name.encode()}
+            self.fields.append(pa.field(name, array.type, nullable=False, metadata=meta))
+            self.arrays.append(array)
+
+    def add(self, entity: str, descriptor: Any, values: Any, counts: Any = None) -> None:
+        """The component ``descriptor`` of ``entity``: ``counts[i]`` of ``values`` at row ``i`` (None: as
+        many at every row). ``values``: numbers, strings, ``(n, 2)`` points, or for a strip component
+        ``(points, lengths)``, or an Arrow array of the component's type."""
+        import pyarrow as pa
+
+        c = _component(descriptor.archetype, descriptor.component, descriptor.component_type)
+        if isinstance(values, pa.Array):
+            array = values
+        elif c.kind == "strips":  # a list of points each
+            points, lengths = values
+            inner = pa.FixedSizeListArray.from_arrays(_f32(points), type=c.type.value_type)
+            array = pa.ListArray.from_arrays(_offsets(lengths), inner, type=c.type)
+        elif c.kind == "points":
+            array = pa.FixedSizeListArray.from_arrays(_f32(values), type=c.type)
+        elif c.kind == "number":
+            array = pa.array(np.asarray(values, dtype=c.numpy), type=c.type)
+        else:
+            array = pa.array(values, type=c.type)
+        if counts is None:  # as many at every row
+            per, rest = divmod(len(array), self.rows)
+            if rest:
+                raise ValueError(f"{entity} {descriptor.component}: {len(array)} values over {self.rows} rows")
+            if per not in self._uniform:
+                self._uniform[per] = pa.array(np.arange(self.rows + 1, dtype=np.int32) * np.int32(per))
+            offsets = self._uniform[per]
+        else:
+            offsets = _offsets(counts)
+        column = pa.ListArray.from_arrays(offsets, array)
+        meta = {b"rerun:entity_path": entity.encode(), **c.metadata}
+        self.fields.append(pa.field(f"{entity}:{descriptor.component}", column.type, metadata=meta))
+        self.arrays.append(column)
+
+    def constant(self, entity: str, descriptor: Any, value: Any) -> None:
+        """One value of ``descriptor`` at every row (a style: Rerun applies it to every instance)."""
+        self.add(entity, descriptor, [value] * self.rows)
+
+    def send(self, stream: Any) -> None:
+        import pyarrow as pa
+
+        batch = pa.RecordBatch.from_arrays(self.arrays, schema=pa.schema(self.fields))
+        if self.static:
+            stream.send_record_batch(batch, index=None)
+        else:
+            stream.send_record_batch(batch)
+
+
+def _repeat(strings: list[str], times: int) -> Any:
+    """``strings`` over and over, ``times`` times, as one Arrow string array (no Python list of them all)."""
+    import pyarrow as pa
+
+    return pa.array(strings, type=pa.utf8()).take(pa.array(np.tile(np.arange(len(strings)), times)))
+
+
+@dataclass(frozen=True)
+class _Component:
+    """What a column of one component needs: its Arrow type (and how to fill it), its field metadata."""
+
+    type: Any
+    kind: str  # strips, points, number, other
+    numpy: Any  # numpy dtype of a number
+    metadata: dict[bytes, bytes]
+
+
+@functools.cache
+def _component(archetype: str, component: str, component_type: str) -> _Component:
+    """Of Rerun's descriptor of a component (e.g. ``Boxes2D:centers``, ``rerun.components.Position2D``)."""
+    import pyarrow as pa
+    import rerun as rr
+
+    typ = getattr(rr.components, component_type.rsplit(".", 1)[1]).arrow_type()
+    if pa.types.is_list(typ):
+        kind, numpy = "strips", None
+    elif pa.types.is_fixed_size_list(typ):
+        kind, numpy = "points", None
+    elif pa.types.is_floating(typ) or pa.types.is_integer(typ):
+        kind, numpy = "number", typ.to_pandas_dtype()
+    else:
+        kind, numpy = "other", None
+    metadata = {
+        b"rerun:kind": b"data",
+        b"rerun:archetype": archetype.encode(),
+        b"rerun:component": component.encode(),
+        b"rerun:component_type": component_type.encode(),
+    }
+    return _Component(typ, kind, numpy, metadata)
+
+
+def _f32(points: Any) -> Any:
+    import pyarrow as pa
+
+    return pa.array(np.ascontiguousarray(points, dtype=np.float32).ravel())
+
+
+def _offsets(counts: Any) -> Any:
+    import pyarrow as pa
+
+    out = np.zeros(len(counts) + 1, dtype=np.int32)
+    np.cumsum(counts, out=out[1:])
+    return pa.array(out)
+
+
+# ---- what is logged --------------------------------------------------------------------------------
+def _log_documents(static: _Batch, scenario: Scenario) -> None:
     import rerun as rr
     import yaml
 
@@ -419,339 +683,265 @@ def _log_documents(rec: Any, scenario: Scenario) -> None:
 
     dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml when there, ten times faster
     text = yaml.dump(to_document(scenario), Dumper=dumper, sort_keys=False, allow_unicode=True)
-    md = rr.MediaType.MARKDOWN
-    rec.log(f"{DOCS}/scenario", rr.TextDocument(f"```yaml\n{text}```\n", media_type=md), static=True)
     table = "\n".join(f"| {k} | {v} |" for k, v in versions().items())
-    rec.log(
-        f"{DOCS}/versions",
-        rr.TextDocument(f"| package | version |\n| --- | --- |\n{table}\n", media_type=md),
-        static=True,
-    )
+    docs = {
+        f"{DOCS}/scenario": f"```yaml\n{text}```\n",
+        f"{DOCS}/versions": f"| package | version |\n| --- | --- |\n{table}\n",
+    }
+    for entity, body in docs.items():
+        static.add(entity, rr.TextDocument.descriptor_text(), [body])
+        static.add(entity, rr.TextDocument.descriptor_media_type(), [rr.MediaType.MARKDOWN.value])
 
 
-def _dividers(x0: float, x1: float, b: ViewBounds) -> FloatArray:
-    """Centres of the dashes between lanes over ``[x0, x1]`` (in phase with x = 0), shape (n, 2)."""
-    w = b.lane_width_m
-    start = math.floor(x0 / _DASH_PERIOD_M) * _DASH_PERIOD_M
-    xs = start + _DASH_M / 2.0 + _DASH_PERIOD_M * np.arange(math.ceil((x1 - start) / _DASH_PERIOD_M))
-    ys = road_y((np.arange(1, b.lanes) - 0.5) * w)
-    return np.column_stack([np.tile(xs, len(ys)), np.repeat(ys, len(xs))])
-
-
-def _log_road(rec: Any, root: str, x0: float, x1: float, b: ViewBounds, *, label_x: float | None = None) -> None:
-    """Static road under ``root`` over ``[x0, x1]``: edges, lane centres (and lane labels at ``label_x``).
-
-    The dashes between lanes are boxes of zero height (``markings/lanes``), logged by the caller."""
+def _log_road(static: _Batch, b: ViewBounds) -> None:
+    """The road, static: its markings as they are (``/road/world/markings``: edges, lane centres,
+    dashes) over the run's extent and, beyond it, as far as the TCAV's frame can see; the lane labels
+    of the TCAV's frame (``/road/relative/lane_labels``, in that frame)."""
     import rerun as rr
 
-    w = b.lane_width_m
-    lo, hi = float(road_y(-0.5 * w)), float(road_y((b.lanes - 0.5) * w))
-    edges = np.array([[(x0, lo), (x1, lo)], [(x0, hi), (x1, hi)]])
-    rec.log(
-        f"{root}/markings/edges", rr.LineStrips2D(edges, colors=MARKING_COLOUR, radii=0.12, draw_order=1.0), static=True
+    margin = 2.0 * b.ahead_m + _DASH_PERIOD_M
+    x0, x1 = b.x_min_m - margin, b.x_max_m + margin
+    start = math.floor(x0 / _DASH_PERIOD_M) * _DASH_PERIOD_M
+    dashes = (
+        start + _DASH_M / 2.0 + _DASH_PERIOD_M * np.arange(math.ceil((x1 - start) / _DASH_PERIOD_M), dtype=np.float64)
     )
-    c0 = x0 if label_x is None else label_x + 8.0  # the centre lines start after the labels
-    ys = road_y(np.arange(b.lanes) * w)
-    centres = np.stack([np.column_stack([[c0, x1], [y, y]]) for y in ys])
-    rec.log(
-        f"{root}/markings/centres",
-        rr.LineStrips2D(centres, colors=CENTRE_COLOUR, radii=0.04, draw_order=0.5),
-        static=True,
-    )
-    rec.log(
-        f"{root}/markings/lanes",
-        rr.Boxes2D.from_fields(half_sizes=(_DASH_M / 2.0, 0.0), colors=MARKING_COLOUR, radii=0.1, draw_order=1.0),
-        static=True,
-    )
-    if label_x is not None:
-        labels = [f"lane {i}" for i in range(b.lanes)]
-        rec.log(
-            f"{root}/markings/lane_labels",
-            rr.Points2D(
-                np.column_stack([np.full(b.lanes, label_x), ys]), radii=0.01, labels=labels, colors=CENTRE_COLOUR
-            ),
-            static=True,
-        )
+    points, colours, radii = _markings(b, x0, x1, dashes)
+    lines, dots = rr.LineStrips2D, rr.Points2D
+    entity = f"{WORLD}/markings"
+    static.add(entity, lines.descriptor_strips(), (points, np.full(len(colours), 2)))
+    static.add(entity, lines.descriptor_colors(), colours)
+    static.add(entity, lines.descriptor_radii(), radii)
+    static.add(entity, lines.descriptor_draw_order(), [1.0])
+    entity = f"{RELATIVE}/lane_labels"
+    ys = road_y(np.arange(b.lanes) * b.lane_width_m)
+    static.add(entity, dots.descriptor_positions(), np.column_stack([np.full(b.lanes, -b.ahead_m + 4.0), ys]))
+    static.add(entity, dots.descriptor_labels(), [f"lane {i}" for i in range(b.lanes)])
+    static.add(entity, dots.descriptor_radii(), [0.01])
+    static.add(entity, dots.descriptor_colors(), _packed(CENTRE_COLOUR))
+    static.add(entity, dots.descriptor_draw_order(), [2.0])
 
 
-@dataclass(frozen=True)
-class _Scene:
-    """Everything the road views draw, as flat arrays in road view coordinates (x, -y), per step."""
-
-    times: list[Any]
-    tcav_x: FloatArray  # per step
-    centres: FloatArray  # (vehicles over all steps, 2)
-    centre_step: NDArray[np.int64]  # step index (into frames) of each centre
-    counts: list[int]
-    colours: NDArray[np.uint32]  # packed 0xRRGGBBAA (Rerun's own encoding: no conversion)
-    labels: list[str]
-    plans: FloatArray  # (steps with a plan, Np + 1, 2)
-    plan_counts: list[int]
-    preds: FloatArray  # (CHDV predictions, Np + 1, 2)
-    pred_step: NDArray[np.int64]
-    pred_counts: list[int]
-    pred_colours: NDArray[np.uint32]
-    points: FloatArray  # predicted positions k = 1..Np of the TCAV and the CHDVs
-    point_step: NDArray[np.int64]
-    point_counts: list[int]
+def _markings(b: ViewBounds, x0: float, x1: float, dash_x: FloatArray) -> tuple[FloatArray, Any, Any]:
+    """Road markings as 2-point strips: the two edges and the lane centres over ``[x0, x1]``, and
+    3 m dashes between lanes centred at ``dash_x``. Returns the points (P, 2), and a colour and a
+    radius per strip."""
+    w, lanes = b.lane_width_m, b.lanes
+    lo, hi = float(road_y(-0.5 * w)), float(road_y((lanes - 0.5) * w))
+    ys = np.concatenate([[lo, hi], road_y(np.arange(lanes) * w)])  # edges, centres
+    lines = np.zeros((len(ys), 2, 2))
+    lines[:, 0, 0], lines[:, 1, 0], lines[:, :, 1] = x0, x1, ys[:, None]
+    divider_y = road_y((np.arange(1, lanes) - 0.5) * w)
+    dashes = np.zeros((len(divider_y), len(dash_x), 2, 2))
+    dashes[..., 0, 0] = dash_x - _DASH_M / 2.0
+    dashes[..., 1, 0] = dash_x + _DASH_M / 2.0
+    dashes[..., 1] = divider_y[:, None, None]
+    n = dashes.shape[0] * dashes.shape[1]
+    colours = _packed([MARKING_COLOUR] * 2 + [CENTRE_COLOUR] * lanes + [MARKING_COLOUR] * n)
+    radii = np.array([0.12] * 2 + [0.04] * lanes + [0.1] * n, dtype=np.float32)
+    return np.concatenate([lines.reshape(-1, 2), dashes.reshape(-1, 2)]), colours, radii
 
 
-def _scene(scenario: Scenario, frames: Sequence[_Frame]) -> _Scene:
+def _log_road_views(steps: _Batch, static: _Batch, scenario: Scenario, rec: Recorded, b: ViewBounds) -> None:
+    """The road as it is (``/road/world``) and, for the view in the TCAV's frame, the transform of
+    that frame (``/road/relative``: translated by x_TCAV along the road at each step). That view shows
+    the world's entities through it, at ``x - x_TCAV``: the scene is logged once, the road goes by."""
+    import rerun as rr
+
+    _log_road(static, b)
+    _log_scene(steps, WORLD, scenario, rec)
+    translation = np.column_stack([rec.tcav_x, np.zeros(rec.frames), np.zeros(rec.frames)])
+    steps.add(RELATIVE, rr.Transform3D.descriptor_translation(), translation)
+    _log_vehicles(steps, RELATIVE, scenario, rec, rec.tcav_x)
+
+
+def _log_scene(steps: _Batch, root: str, scenario: Scenario, rec: Recorded) -> None:
+    """Per step under ``root``: boxes, buffer circles, the TCAV's plan, the CHDVs' predictions, and
+    the predicted points. Styles (draw order, radii, ...) are one value per row: no static chunk of
+    their own per entity."""
+    import rerun as rr
+
     colour = _colours(scenario)
-    rows = [r for f in frames for r in f.rows]
-    counts = [len(f.rows) for f in frames]
-    centres = np.array([(r.x, -r.y) for r in rows]).reshape(-1, 2)
-    plans, pred, pred_step, pred_colours, pred_counts, plan_counts = [], [], [], [], [], []
-    points, point_step, point_counts = [], [], []
-    for i, f in enumerate(frames):
-        n_points = 0
-        if len(f.plan_x_m):
-            plans.append(np.column_stack([f.plan_x_m, -f.plan_y_m]))
-            points.append(plans[-1][1:])
-            n_points += len(plans[-1]) - 1
-        plan_counts.append(1 if len(f.plan_x_m) else 0)
-        k = 0
-        for r in f.rows:
-            xs = f.chdv_plan_x_m.get(r.role)
-            if xs is not None:
-                pred.append(np.column_stack([xs, np.full(len(xs), -r.y)]))
-                pred_colours.append((*colour.get(r.vehicle, INACTIVE_COLOUR), PREDICTION_ALPHA))
-                points.append(pred[-1][1:])
-                n_points += len(xs) - 1
-                k += 1
-        pred_step += [i] * k
-        pred_counts.append(k)
-        point_step += [i] * n_points
-        point_counts.append(n_points)
-    return _Scene(
-        times=_times(frames),
-        tcav_x=np.array([_tcav(f.rows).x for f in frames]),
-        centres=centres,
-        centre_step=np.repeat(np.arange(len(frames)), counts),
-        counts=counts,
-        colours=_packed([(*colour.get(r.vehicle, INACTIVE_COLOUR), 255) for r in rows]),
-        labels=[r.vehicle for r in rows],
-        plans=_stack(plans),
-        plan_counts=plan_counts,
-        preds=_stack(pred),
-        pred_step=np.array(pred_step, dtype=np.int64),
-        pred_counts=pred_counts,
-        pred_colours=_packed(pred_colours),
-        points=np.concatenate(points) if points else np.zeros((0, 2)),
-        point_step=np.array(point_step, dtype=np.int64),
-        point_counts=point_counts,
+    row_colours = _packed([colour.get(v, INACTIVE_COLOUR) for v in rec.vehicle])
+    centres = np.column_stack([rec.x, -rec.y])
+    R = scenario.vehicle.buffer_radius_m
+    _log_vehicles(steps, root, scenario, rec, None, row_colours)
+
+    circles, entity = rr.Ellipses2D, f"{root}/buffer_circles"
+    steps.add(entity, circles.descriptor_centers(), centres, rec.counts)
+    steps.add(entity, circles.descriptor_colors(), row_colours, rec.counts)
+    steps.add(entity, circles.descriptor_half_sizes(), np.full((len(rec.x), 2), R), rec.counts)
+    steps.constant(entity, circles.descriptor_line_radii(), 0.05)
+    steps.constant(entity, circles.descriptor_draw_order(), 20.0)
+
+    # the TCAV's plan and the CHDVs' predictions: strips from the current position, and the predicted
+    # points k = 1..Np as dots (their spacing is the speed) on the same entity
+    lines, dots = rr.LineStrips2D, rr.Points2D
+    plan_frame = np.repeat(np.arange(rec.frames), rec.plan_counts)
+    plan = rec.plan_points
+    plan_lengths = rec.plan_counts[rec.plan_counts > 0]
+    later = ~_firsts(plan_lengths, len(plan))
+    entity = f"{root}/tcav_plan"
+    steps.add(entity, lines.descriptor_strips(), (plan, plan_lengths), (rec.plan_counts > 0).astype(np.int64))
+    steps.add(entity, lines.descriptor_colors(), _packed([TCAV_COLOUR] * steps.rows))
+    steps.constant(entity, lines.descriptor_radii(), 0.15)
+    steps.constant(entity, lines.descriptor_draw_order(), 25.0)
+    steps.add(entity, dots.descriptor_positions(), plan[later], np.bincount(plan_frame[later], minlength=rec.frames))
+    _horizon_style(steps, entity)
+
+    pred_point_frame = np.repeat(rec.pred_frame, rec.pred_lengths)
+    preds = rec.pred_points
+    later = ~_firsts(rec.pred_lengths, len(preds))
+    pred_colours = _packed(
+        [(*colour.get(rec.vehicle[i], INACTIVE_COLOUR), PREDICTION_ALPHA) for i in rec.pred_row.tolist()]
     )
+    entity = f"{root}/chdv_predictions"
+    steps.add(entity, lines.descriptor_strips(), (preds, rec.pred_lengths), rec.pred_counts)
+    steps.add(entity, lines.descriptor_colors(), pred_colours, rec.pred_counts)
+    steps.constant(entity, lines.descriptor_radii(), 0.12)
+    steps.constant(entity, lines.descriptor_draw_order(), 24.0)
+    steps.add(
+        entity, dots.descriptor_positions(), preds[later], np.bincount(pred_point_frame[later], minlength=rec.frames)
+    )
+    _horizon_style(steps, entity)
 
 
-def _packed(rgba: Sequence[tuple[int, int, int, int]]) -> NDArray[np.uint32]:
-    """Colours as packed ``0xRRGGBBAA`` (what Rerun stores: it sends these as they are)."""
-    c = np.asarray(rgba, dtype=np.uint32).reshape(-1, 4)
-    out = (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3]
-    return out.astype(np.uint32)
+def _log_vehicles(
+    steps: _Batch, root: str, scenario: Scenario, rec: Recorded, offset_m: FloatArray | None, colours: Any = None
+) -> None:
+    """The vehicles' boxes, labelled with their ids (``<root>/vehicles``), x less ``offset_m`` of the frame.
+
+    The TCAV's frame has boxes of its own and its view leaves out the road's: the viewer (Rerun
+    0.41) draws the labels of entities it shows through a transform at the wrong place."""
+    import rerun as rr
+
+    if colours is None:
+        colour = _colours(scenario)
+        colours = _packed([colour.get(v, INACTIVE_COLOUR) for v in rec.vehicle])
+    x = rec.x if offset_m is None else rec.x - offset_m[rec.frame]
+    half = (scenario.vehicle.length_m / 2.0, scenario.vehicle.width_m / 2.0)
+    boxes, entity = rr.Boxes2D, f"{root}/vehicles"
+    steps.add(entity, boxes.descriptor_centers(), np.column_stack([x, -rec.y]), rec.counts)
+    steps.add(entity, boxes.descriptor_colors(), colours, rec.counts)
+    steps.add(entity, boxes.descriptor_labels(), rec.vehicle, rec.counts)
+    steps.add(entity, boxes.descriptor_half_sizes(), np.tile(half, (len(rec.x), 1)), rec.counts)  # one per box
+    steps.constant(entity, boxes.descriptor_show_labels(), True)
+    steps.constant(entity, boxes.descriptor_draw_order(), 30.0)
+    steps.constant(entity, boxes.descriptor_radii(), 0.06)
 
 
-def _stack(strips: list[FloatArray]) -> Any:
-    """Strips of one length as one (n, k, 2) array (Rerun's fast path), else the list."""
-    if not strips:
-        return np.zeros((0, 2, 2))
-    return np.stack(strips) if len({len(s) for s in strips}) == 1 else strips
+def _horizon_style(steps: _Batch, entity: str) -> None:
+    """The predicted points: white dots above the strips."""
+    import rerun as rr
+
+    steps.constant(entity, rr.Points2D.descriptor_radii(), 0.3)
+    steps.add(entity, rr.Points2D.descriptor_colors(), _packed([HORIZON_COLOUR] * steps.rows))
+    steps.constant(entity, rr.Points2D.descriptor_draw_order(), 26.0)
 
 
-def _shift(a: Any, dx: FloatArray) -> Any:
-    """``a`` with ``dx`` (one per strip or point) taken from its x."""
-    if isinstance(a, list):
-        return [s - np.array([d, 0.0]) for s, d in zip(a, dx, strict=True)]
-    out = np.array(a, dtype=np.float64, copy=True)
-    out[..., 0] -= dx.reshape((-1,) + (1,) * (out.ndim - 2)) if out.ndim > 2 else dx
+def _firsts(lengths: IntArray, n: int) -> NDArray[np.bool_]:
+    """Of ``n`` points in strips of ``lengths``: which is a strip's first (k = 0, the current position)."""
+    out = np.zeros(n, dtype=bool)
+    out[(np.cumsum(lengths) - lengths)[lengths > 0]] = True
     return out
 
 
-def _log_scene(rec: Any, root: str, scenario: Scenario, sc: _Scene, offset_m: FloatArray | None) -> None:
-    """Per step under ``root``: boxes, buffer circles, the TCAV's plan, the CHDVs' predictions, the
-    predicted points; every x less ``offset_m`` of its step (None: the road; x_TCAV: the TCAV's frame)."""
-    import rerun as rr
-
-    def shifted(a: Any, step_of: NDArray[np.int64]) -> Any:
-        return a if offset_m is None or len(step_of) == 0 else _shift(a, offset_m[step_of])
-
-    half = (scenario.vehicle.length_m / 2.0, scenario.vehicle.width_m / 2.0)
-    R = scenario.vehicle.buffer_radius_m
-    centres = shifted(sc.centres, sc.centre_step)
-    n = len(centres)
-    rec.send_columns(
-        f"{root}/vehicles",
-        indexes=sc.times,
-        columns=rr.Boxes2D.columns(
-            centers=centres, half_sizes=np.tile(half, (n, 1)), colors=sc.colours, labels=sc.labels
-        ).partition(sc.counts),
-    )
-    rec.log(f"{root}/vehicles", rr.Boxes2D.from_fields(show_labels=True, draw_order=30.0, radii=0.06), static=True)
-    rec.send_columns(
-        f"{root}/buffer_circles",
-        indexes=sc.times,
-        columns=rr.Ellipses2D.columns(centers=centres, half_sizes=np.full((n, 2), R), colors=sc.colours).partition(
-            sc.counts
-        ),
-    )
-    rec.log(f"{root}/buffer_circles", rr.Ellipses2D.from_fields(line_radii=0.05, draw_order=20.0), static=True)
-    plan_step = np.repeat(np.arange(len(sc.plan_counts)), sc.plan_counts)
-    rec.send_columns(
-        f"{root}/tcav_plan",
-        indexes=sc.times,
-        columns=rr.LineStrips2D.columns(strips=shifted(sc.plans, plan_step)).partition(sc.plan_counts),
-    )
-    rec.log(
-        f"{root}/tcav_plan", rr.LineStrips2D.from_fields(colors=TCAV_COLOUR, radii=0.15, draw_order=25.0), static=True
-    )
-    rec.send_columns(
-        f"{root}/chdv_predictions",
-        indexes=sc.times,
-        columns=rr.LineStrips2D.columns(strips=shifted(sc.preds, sc.pred_step), colors=sc.pred_colours).partition(
-            sc.pred_counts
-        ),
-    )
-    rec.log(f"{root}/chdv_predictions", rr.LineStrips2D.from_fields(radii=0.12, draw_order=24.0), static=True)
-    rec.send_columns(
-        f"{root}/horizon_points",
-        indexes=sc.times,
-        columns=rr.Points2D.columns(positions=shifted(sc.points, sc.point_step)).partition(sc.point_counts),
-    )
-    rec.log(
-        f"{root}/horizon_points",
-        rr.Points2D.from_fields(radii=0.3, colors=HORIZON_COLOUR, draw_order=26.0),
-        static=True,
-    )
+#: What a series holds where a vehicle has no value (see :func:`_log_series`).
+NO_VALUE = math.inf
 
 
-def _log_road_views(rec: Any, scenario: Scenario, frames: Sequence[_Frame], b: ViewBounds) -> None:
-    """The road twice: as it is (``/road/world``) and in the TCAV's frame (``/road/relative``)."""
-    import rerun as rr
+def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded) -> None:
+    """One entity per kind, ``/plots/<kind>``, with one scalar per vehicle at every frame: instance
+    ``i`` is the series of one vehicle (the TCAV first where the kind applies to it, then the CHDVs
+    lane change by lane change, rear to front), named by its id and coloured by its role
+    (``SeriesLines`` on every row, so that any time range finds them).
 
-    x0, x1 = b.x_min_m - _DASH_PERIOD_M, b.x_max_m + _DASH_PERIOD_M
-    _log_road(rec, WORLD, x0, x1, b)
-    rec.log(f"{WORLD}/markings/lanes", rr.Boxes2D.from_fields(centers=_dividers(x0, x1, b)), static=True)
-    lo, hi = -b.ahead_m - _DASH_PERIOD_M, b.ahead_m + _DASH_PERIOD_M
-    _log_road(rec, RELATIVE, lo, hi, b, label_x=-b.ahead_m + 4.0)
-    if not frames:
-        return
-    sc = _scene(scenario, frames)
-    _log_scene(rec, WORLD, scenario, sc, None)
-    _log_scene(rec, RELATIVE, scenario, sc, sc.tcav_x)
-    # in the TCAV's frame the dashes move backwards, so the road is seen to go by
-    dashes = [_dividers(xt + lo, xt + hi, b) - np.array([xt, 0.0]) for xt in sc.tcav_x]
-    rec.send_columns(
-        f"{RELATIVE}/markings/lanes",
-        indexes=sc.times,
-        columns=rr.Boxes2D.columns(centers=np.concatenate(dashes)).partition([len(d) for d in dashes]),
-    )
+    Where a vehicle has no value (before or after its lane change; what is applied, at the final
+    state; a margin without its reference) the series holds ``NO_VALUE``, +inf: the viewer draws
+    no point for a value that is not finite, so the line stops there. Not NaN, which it would draw
+    the same way, because ``rerun rrd compare`` finds NaN unequal to NaN: two runs would differ.
+    Not Arrow nulls: Rerun's scalars may not be null (``rerun rrd verify``). Not one entity per
+    lane change: their chunks would cost about 0.1 ms each, nine per lane change.
 
-
-def _log_series(rec: Any, scenario: Scenario, frames: Sequence[_Frame]) -> None:
-    """Per kind, one entity for the TCAV and one per lane change (``/plots/<kind>/TCAV``,
-    ``/plots/<kind>/lane_change_<j>``) whose instances are that lane change's CHDVs, rear to front,
-    each a series named by its vehicle id. Grouping keeps the file and the write small (a handful
-    of entities instead of one per vehicle and kind) without padding: a lane change's CHDVs all
-    have a value at each of its steps.
-
-    Built with numpy per group (steps x vehicles), the margins vectorized (same formulas as
-    :func:`margins`): one ``send_columns`` and one static style per entity.
+    Margins are vectorized with the formulas of :func:`margins`, each CHDV against its reference
+    (``REFERENCE``) in the same frame.
     """
+    import pyarrow as pa
     import rerun as rr
 
-    l1, l2 = scenario.safety.l1_m, scenario.safety.l2_m
-    two_r = 2.0 * scenario.vehicle.buffer_radius_m
-    # group -> per frame (its rows of that group, the frame's rows by role)
-    groups: dict[str, list[tuple[_Frame, list[VehicleRow], dict[str, VehicleRow]]]] = {}
-    for f in frames:
-        by_role = {r.role: r for r in f.rows}
-        mine: dict[str, list[VehicleRow]] = {}
-        for r in f.rows:
-            mine.setdefault("TCAV" if r.role == "TCAV" else f"lane_change_{r.lane_change}", []).append(r)
-        for group, mine_rows in mine.items():
-            groups.setdefault(group, []).append((f, mine_rows, by_role))
-    for group, entries in groups.items():
-        vehicles = [r.vehicle for r in entries[0][1]]
-        roles = [r.role for r in entries[0][1]]
-        entries = [e for e in entries if [r.vehicle for r in e[1]] == vehicles]  # always all, in a run
-        names = [v if v.endswith(role) else f"{v} ({role})" for v, role in zip(vehicles, roles, strict=True)]
-        style = rr.SeriesLines(
-            colors=[ROLE_COLOURS.get(role, INACTIVE_COLOUR) for role in roles], names=names, widths=1.5
-        )
-        n = len(vehicles)
-        is_tcav = group == "TCAV"
-
-        steps = np.array([e[0].step for e in entries], dtype=np.int64)
-        times = _ns([e[0].t for e in entries])
-        send = functools.partial(_send_series, rec, group, style, steps, times, n)
-        everything = list(range(len(entries)))
-        per_step = [e[1] for e in entries]
-        send("x", everything, np.array([[r.x for r in rs] for rs in per_step], dtype=np.float64))
-        send("v", everything, np.array([[r.v for r in rs] for rs in per_step], dtype=np.float64))
-        # nothing was solved or applied at the final state / a release
-        live = [i for i, rs in enumerate(per_step) if all(r.phase not in ("final", "released") for r in rs)]
-        lrows = [per_step[i] for i in live]
-        send("status", live, np.array([[float(status_code(r)) for r in rs] for rs in lrows], dtype=np.float64))
-        send("a", live, np.array([[r.a for r in rs] for rs in lrows], dtype=np.float64))
-        send("jerk", live, np.array([[r.jerk for r in rs] for rs in lrows], dtype=np.float64))
-        if is_tcav:
-            continue
-        send("velocity_slack", live, np.array([[r.slack for r in rs] for rs in lrows], dtype=np.float64))
-        # margins against each CHDV's reference, where every CHDV of the group has its reference
-        ref_roles = [REFERENCE[role] for role in roles]
-        both = [i for i in live if all(rr_ in entries[i][2] for rr_ in ref_roles)]
-        if not both:
-            continue
-        me = [[(r.x, r.y, r.v) for r in per_step[i]] for i in both]
-        ref = [[(entries[i][2][q].x, entries[i][2][q].y, entries[i][2][q].v) for q in ref_roles] for i in both]
-        m, rf = np.array(me, dtype=np.float64), np.array(ref, dtype=np.float64)  # (steps, n, 3)
-        s = np.array([1.0 if role.startswith("F") else -1.0 for role in roles])
-        gap_l = np.array([l1 if q == "TCAV" else l2 for q in ref_roles])
-        d = rf - m
-        send("gap_margin", both, s * d[..., 0] - gap_l)
-        send("circle_margin", both, np.hypot(d[..., 0], d[..., 1]) - two_r)
-        send("velocity_margin", both, s * d[..., 2])
-
-
-def _send_series(
-    rec: Any,
-    group: str,
-    style: Any,
-    steps: NDArray[np.int64],
-    times: NDArray[np.timedelta64],
-    n: int,
-    kind: str,
-    sel: list[int],
-    values: FloatArray,
-) -> None:
-    """``/plots/<kind>/<group>``: its style (static) and its values (``len(sel)`` rows of ``n`` instances)."""
-    import rerun as rr
-
-    if not sel:
-        return
-    path = f"{PLOTS}/{kind}/{group}"
-    rec.log(path, style, static=True)
-    rec.send_columns(
-        path,
-        indexes=[rr.TimeColumn("step", sequence=steps[sel]), rr.TimeColumn("sim_time", duration=times[sel])],
-        columns=rr.Scalars.columns(scalars=values.reshape(-1)).partition(np.full(len(sel), n)),
+    chdvs = [(j, c.role, c.id) for j, lc in enumerate(scenario.lane_changes) for c in lc.chdvs]
+    instance: dict[tuple[int, str], int] = {(j, role): i for i, (j, role, _) in enumerate(chdvs)}
+    tcav = np.array([r == "TCAV" for r in rec.role], dtype=bool)
+    inst = np.array(  # instance among the CHDVs; -1: the TCAV; -2: not plotted
+        [
+            -1 if t else instance.get((j, r), -2)
+            for t, j, r in zip(tcav, rec.lane_change.tolist(), rec.role, strict=True)
+        ],
+        dtype=np.int64,
     )
+    known = inst >= -1
+    # each CHDV row's reference row in the same frame (-1: none)
+    at = {(f, r): i for i, (f, r) in enumerate(zip(rec.frame.tolist(), rec.role, strict=True))}
+    ref = np.array(
+        [
+            at.get((f, REFERENCE[r]), -1) if r in REFERENCE else -1
+            for f, r in zip(rec.frame.tolist(), rec.role, strict=True)
+        ],
+        dtype=np.int64,
+    )
+    s = np.array([1.0 if r.startswith("F") else -1.0 for r in rec.role])
+    l1, l2 = scenario.safety.l1_m, scenario.safety.l2_m
+    gap_l = np.where(np.array([REFERENCE.get(r) == "TCAV" for r in rec.role]), l1, l2)
+    has_ref = rec.live & (ref >= 0) & known & ~tcav
+    r_ = np.where(ref >= 0, ref, 0)
+    dx, dy, dv = rec.x[r_] - rec.x, rec.y[r_] - rec.y, rec.v[r_] - rec.v
+    two_r = 2.0 * scenario.vehicle.buffer_radius_m
+    values = {
+        "x": (rec.x, known),
+        "v": (rec.v, known),
+        "a": (rec.a, known & rec.live),
+        "jerk": (rec.jerk, known & rec.live),
+        "status": (rec.status, known & rec.live),
+        "velocity_slack": (rec.slack, known & rec.live & ~tcav),
+        "gap_margin": (s * dx - gap_l, has_ref),
+        "circle_margin": (np.hypot(dx, dy) - two_r, has_ref),
+        "velocity_margin": (s * dv, has_ref),
+    }
+    # the styles, one Arrow array each for every kind: with the TCAV, and without
+    names = [v if v.endswith(role) else f"{v} ({role})" for _, role, v in chdvs]
+    colours = [ROLE_COLOURS.get(role, INACTIVE_COLOUR) for _, role, _ in chdvs]
+    styles = {
+        with_tcav: (
+            _repeat([scenario.cav.id, *names] if with_tcav else names, rec.frames),
+            pa.array(np.tile(_packed([TCAV_COLOUR, *colours] if with_tcav else colours), rec.frames)),
+        )
+        for with_tcav in (True, False)
+    }
+    widths = pa.array(np.full(rec.frames, 1.5, dtype=np.float32))
+    for kind, (v, applies) in values.items():
+        with_tcav = SERIES[kind][1]
+        col = inst + 1 if with_tcav else inst
+        sel = applies & (col >= 0)
+        out = np.full((rec.frames, len(chdvs) + int(with_tcav)), NO_VALUE)
+        out[rec.frame[sel], col[sel]] = v[sel]
+        entity = f"{PLOTS}/{kind}"
+        steps.add(entity, rr.Scalars.descriptor_scalars(), out.ravel())
+        steps.add(entity, rr.SeriesLines.descriptor_names(), styles[with_tcav][0])
+        steps.add(entity, rr.SeriesLines.descriptor_colors(), styles[with_tcav][1])
+        steps.add(entity, rr.SeriesLines.descriptor_widths(), widths)
 
 
-def _log_events(rec: Any, events: Sequence[Event]) -> None:
+def _log_events(stream: Any, events: Sequence[Event]) -> None:
     """The loop's events as a text log with levels (one row each, in order)."""
     import rerun as rr
 
     if not events:
         return
-    levels = {"info": rr.TextLogLevel.INFO, "warn": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
-    rec.send_columns(
-        EVENTS,
-        indexes=[
-            rr.TimeColumn("step", sequence=[e.step for e in events]),
-            rr.TimeColumn("sim_time", duration=_ns([e.t for e in events])),
-        ],
-        columns=rr.TextLog.columns(text=[event_text(e) for e in events], level=[levels[e.level] for e in events]),
+    batch = _Batch(
+        len(events), step=np.array([e.step for e in events], dtype=np.int64), sim_time=_ns([e.t for e in events])
     )
+    batch.add(EVENTS, rr.TextLog.descriptor_text(), [event_text(e) for e in events])
+    batch.add(EVENTS, rr.TextLog.descriptor_level(), [e.level.upper() for e in events])
+    batch.send(stream)
 
 
 def event_text(e: Event) -> str:

@@ -20,8 +20,10 @@ from cavlc.cli import app
 from cavlc.config import Scenario
 from cavlc.core.loop import RunResult, run_scenario
 from cavlc.recording import (
+    NO_VALUE,
     PLOTS,
     RELATIVE,
+    SERIES,
     WORLD,
     Recorder,
     RecordingError,
@@ -75,14 +77,15 @@ def temporal(path: Path, entity: str) -> dict[str, list[Any]]:
 
 
 def series(path: Path, kind: str, vehicle: str) -> dict[str, list[Any]]:
-    """One vehicle's series of ``/plots/<kind>/<group>``: its instance, found by the series' names."""
-    group = "TCAV" if vehicle == "TCAV" else f"lane_change_{vehicle[2]}"  # ids lc<j>.<role>
-    entity = f"{PLOTS}/{kind}/{group}"
-    static = rrd.RrdReader(path).stream().filter(content=entity, is_static=True).to_chunks()
-    names = [n for c in static for n in c.to_record_batch().to_pydict().get("SeriesLines:names", [[]])[0]]
+    """One vehicle's series of ``/plots/<kind>``: its instance, found by the series' names (on every
+    row), at the steps where it has a value (``NO_VALUE``: none)."""
+    rows = temporal(path, f"{PLOTS}/{kind}")
+    names = rows["SeriesLines:names"][0]
+    assert all(n == names for n in rows["SeriesLines:names"])
+    assert all(len(v) == len(names) for v in rows["Scalars:scalars"])
     j = next(i for i, n in enumerate(names) if n == vehicle or n.startswith(f"{vehicle} ("))
-    rows = temporal(path, entity)
-    return {"step": rows["step"], "Scalars:scalars": [[v[j]] for v in rows["Scalars:scalars"]]}
+    keep = [k for k, v in enumerate(rows["Scalars:scalars"]) if v[j] != NO_VALUE]
+    return {"step": [rows["step"][k] for k in keep], "Scalars:scalars": [[rows["Scalars:scalars"][k][j]] for k in keep]}
 
 
 def expected_rows(result: RunResult) -> dict[int, list[tuple[str, float, float]]]:
@@ -112,6 +115,8 @@ def test_vehicle_positions_per_step_match_the_trace(bilane: tuple[Scenario, RunR
     assert world["step"] == sorted(expected)  # one row per step, the final state included
     rel = temporal(path, f"{RELATIVE}/vehicles")
     assert rel["step"] == world["step"]
+    frame = temporal(path, RELATIVE)  # the TCAV's frame: translated by x_TCAV at each step
+    assert frame["step"] == world["step"]
     for k, step in enumerate(world["step"]):
         got = sorted(
             (label, c[0], -c[1])
@@ -122,6 +127,7 @@ def test_vehicle_positions_per_step_match_the_trace(bilane: tuple[Scenario, RunR
         np.testing.assert_allclose([g[1:] for g in got], [w[1:] for w in want], rtol=1e-6, atol=1e-3)
         # the TCAV's frame: the same positions less the TCAV's x, the TCAV at 0
         tcav_x = next(w[1] for w in want if w[0] == "TCAV")
+        np.testing.assert_allclose(frame["Transform3D:translation"][k], [[tcav_x, 0.0, 0.0]], atol=1e-3)
         rel_x = dict(zip(rel["Boxes2D:labels"][k], (c[0] for c in rel["Boxes2D:centers"][k]), strict=True))
         assert rel_x["TCAV"] == pytest.approx(0.0, abs=1e-3)
         for label, x, _ in want:
@@ -258,13 +264,18 @@ def test_static_documents_and_entities(bilane: tuple[Scenario, RunResult, Path])
         "/docs/scenario",
         "/docs/versions",
         "/events",
-        f"{WORLD}/markings/edges",
+        f"{WORLD}/markings",
+        f"{WORLD}/vehicles",
         f"{WORLD}/buffer_circles",
+        f"{WORLD}/tcav_plan",
+        f"{WORLD}/chdv_predictions",
+        RELATIVE,
         f"{RELATIVE}/vehicles",
-        f"{PLOTS}/velocity_margin/lane_change_0",
-        f"{PLOTS}/status/TCAV",
+        f"{RELATIVE}/lane_labels",
+        *(f"{PLOTS}/{kind}" for kind in SERIES),
     ):
         assert e in entities, e
+    assert len(reader.blueprints()) == 1  # the embedded blueprint
     docs = reader.stream().filter(content="/docs/**", is_static=True).to_chunks()
     text = " ".join(str(v) for c in docs for v in c.to_record_batch().to_pydict().get("TextDocument:text", []))
     assert f"name: {scenario.name}" in text
@@ -326,13 +337,13 @@ KILLED_RUN = textwrap.dedent(
 
     where, scenario_file, target = sys.argv[1:4]
     if where == "mid_write":
-        send = rr.RecordingStream.send_columns
+        send = rr.RecordingStream.send_record_batch
         def stalled_send(self, *args, **kwargs):
             send(self, *args, **kwargs)
             self.flush()
             print("WRITING", flush=True)
             time.sleep(120)
-        rr.RecordingStream.send_columns = stalled_send
+        rr.RecordingStream.send_record_batch = stalled_send
     else:
         replace = os.replace
         def stalled_replace(src, dst):
