@@ -11,11 +11,15 @@ sample index, and a row depends only on its sample, so results are the same
 bit for bit whatever the executor, the number of workers or the batches.
 
 - ``workers == 1``: in this process (debuggable, monkeypatchable).
-- ``workers > 1``: a ``concurrent.futures.ProcessPoolExecutor`` with spawned
-  processes; the plan goes to each worker once (initializer). Workers ignore
-  Ctrl-C; the parent stops them. If a worker process dies, the pool is
-  rebuilt and the unfinished batches are submitted again (up to
-  :data:`MAX_POOL_RESTARTS` times).
+- ``workers > 1``: a ``concurrent.futures.ProcessPoolExecutor``; the plan
+  goes to each worker once (initializer). Workers are forked from a fork
+  server that has imported what a worker needs (:data:`WORKER_PRELOAD`)
+  once, instead of each spawned process importing it again; the server is
+  started first thing, so its imports overlap the driver's set-up, and it
+  stays up for the process's later sweeps. Where the platform has no fork
+  server, workers are spawned. Workers ignore Ctrl-C; the parent stops them.
+  If a worker process dies, the pool is rebuilt and the unfinished batches
+  are submitted again (up to :data:`MAX_POOL_RESTARTS` times).
 - ``scheduler``: an existing Dask distributed cluster at that address
   (``tcp://host:8786``); the plan is scattered to every worker once. Dask
   itself re-runs the tasks of a worker that died. The workers must have
@@ -24,11 +28,12 @@ bit for bit whatever the executor, the number of workers or the batches.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -40,6 +45,10 @@ from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_
 MAX_POOL_RESTARTS = 3
 #: Batches in flight per worker (bounds memory and the work lost on interruption).
 IN_FLIGHT_PER_WORKER = 2
+#: What a pool worker imports before its first sample: the closed loop, and the solvers it builds for
+#: every run (``QPSolver`` imports qpsolvers, which imports every installed backend). The fork server
+#: imports them once; spawned workers each imported them again, the first batch paying the solvers'.
+WORKER_PRELOAD = ("cavlc.experiments.worker", "qpsolvers", "piqp")
 
 
 class Progress(Protocol):
@@ -74,7 +83,15 @@ class SweepRun:
     errors: int
     wall_time_s: float
     executor: str
-    results: Any = field(repr=False, default=None)  # the compacted pyarrow Table
+    rows: int = 0  # in results.parquet
+
+    @functools.cached_property
+    def results(self) -> Any:
+        """The compacted pyarrow Table, read from ``results.parquet`` when first asked for
+        (the driver does not hold a sweep's rows: they stream to disk)."""
+        import pyarrow.parquet as pq
+
+        return pq.read_table(self.out / "results.parquet")
 
 
 Executor = Callable[[SweepPlan, list[list[SampleSpec]]], Iterator[list[Row]]]
@@ -97,6 +114,25 @@ def batches_of(specs: Sequence[SampleSpec], size: int) -> list[list[SampleSpec]]
     return [list(specs[i : i + size]) for i in range(0, len(specs), size)]
 
 
+def tapered_batches(specs: Sequence[SampleSpec], size: int, workers: int) -> list[list[SampleSpec]]:
+    """Batches of ``size``, shrinking towards the end so that the workers finish together.
+
+    Each batch takes at most a ``2 * workers``-th of what remains (and at
+    least an eighth of ``size``): full batches while much remains, then
+    smaller and smaller ones, so the last batch one worker is still running
+    when the others have nothing left is a small one (with equal batches a
+    worker idled for up to a whole batch at the end). Order is kept.
+    """
+    out: list[list[SampleSpec]] = []
+    smallest = max(1, size // 8)
+    i, n = 0, len(specs)
+    while i < n:
+        take = max(smallest, min(size, math.ceil((n - i) / (2 * workers))))
+        out.append(list(specs[i : i + take]))
+        i += take
+    return out
+
+
 def run_sweep(
     plan: SweepPlan,
     out: Path,
@@ -113,19 +149,24 @@ def run_sweep(
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise SweepError(f"expected --workers >= 1, found {workers}")
+    pooled = scheduler is None and workers > 1
+    context = _pool_context() if pooled else None  # the fork server starts now, its imports overlap the set-up
     results = ResultsDir(out, plan)
     done = results.open(resume=resume)
     todo = [plan.spec(i) for i in missing(plan, done)]
     skipped = plan.n_samples - len(todo)
-    size = batch_size or batch_size_for(len(todo), workers)
-    batches = batches_of(todo, size)
+    if batch_size is not None:
+        batches = batches_of(todo, batch_size)
+    else:
+        size = batch_size_for(len(todo), workers)
+        batches = tapered_batches(todo, size, workers) if pooled else batches_of(todo, size)
     executor: Executor
     if scheduler is not None:
         executor, name = _dask_executor(scheduler), f"dask {scheduler}"
-    elif workers == 1:
+    elif context is None:
         executor, name = _in_process, "in process"
     else:
-        executor, name = _pool_executor(workers), f"{workers} processes"
+        executor, name = _pool_executor(workers, context), f"{workers} processes"
     errors = 0
     progress.start(plan.n_samples, skipped)
     try:
@@ -135,7 +176,7 @@ def run_sweep(
             progress.advance(rows)
     finally:
         progress.close()
-    table = results.compact()
+    n_rows = results.compact()
     return SweepRun(
         out=out,
         total=plan.n_samples,
@@ -144,7 +185,7 @@ def run_sweep(
         errors=errors,
         wall_time_s=time.perf_counter() - t0,
         executor=name,
-        results=table,
+        rows=n_rows,
     )
 
 
@@ -156,21 +197,38 @@ def _in_process(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[li
         yield run_batch(plan, batch)
 
 
-def _pool_executor(workers: int) -> Executor:
+def _pool_context() -> Any:
+    """The multiprocessing context of pool workers: the fork server, preloaded and started; else spawn.
+
+    ``set_forkserver_preload`` takes effect when the server starts: the
+    first pool of a process starts it (in the background: its imports run
+    while the caller goes on), later pools fork from the running server.
+    """
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():  # pragma: no cover - not on Linux
+        return multiprocessing.get_context("spawn")
+    from multiprocessing import forkserver
+
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(WORKER_PRELOAD))
+    forkserver.ensure_running()
+    return context
+
+
+def _pool_executor(workers: int, context: Any) -> Executor:
     def execute(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
-        return _pool_run(plan, batches, workers)
+        return _pool_run(plan, batches, workers, context)
 
     return execute
 
 
-def _pool_run(plan: SweepPlan, batches: list[list[SampleSpec]], workers: int) -> Iterator[list[Row]]:
-    import multiprocessing
+def _pool_run(plan: SweepPlan, batches: list[list[SampleSpec]], workers: int, context: Any) -> Iterator[list[Row]]:
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     pending = list(range(len(batches)))  # batch numbers not yet finished, in order
     restarts = 0
-    context = multiprocessing.get_context("spawn")
     while pending:
         pool = ProcessPoolExecutor(workers, mp_context=context, initializer=init_process, initargs=(plan,))
         queue = list(pending)

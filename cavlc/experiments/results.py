@@ -51,6 +51,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -202,18 +203,49 @@ class ResultsDir:
         os.replace(tmp, target)
         return target
 
-    def compact(self) -> pa.Table:
-        """Assemble every part into ``results.parquet`` (ordered by index); return its table."""
-        tables = [pq.read_table(f, schema=self.schema) for f in self._part_files()]
-        table = pa.concat_tables(tables) if tables else self.schema.empty_table()
-        table = table.sort_by("index")
-        index = table.column("index").to_pylist()
-        keep = [i for i, x in enumerate(index) if i == 0 or x != index[i - 1]]
-        if len(keep) != len(index):
-            table = table.take(keep)
-        table = table.replace_schema_metadata(self.schema.metadata)
-        write_table(self.results_file, table)
-        return table
+    def compact(self) -> int:
+        """Assemble every part into ``results.parquet`` (ordered by index); return its number of rows.
+
+        Streamed: only the parts' ``index`` columns are held whole; the rows
+        are read part by part and written one row group (:data:`ROW_GROUP`
+        rows) at a time, so memory does not grow with the sweep. The file is
+        the one :func:`write_table` writes for the whole table sorted by
+        index with duplicates dropped (the first kept, in part order): same
+        row groups, same settings, same bytes.
+        """
+        files = self._part_files()
+        indices = [pq.read_table(f, columns=["index"]).column("index").to_numpy() for f in files]
+        lengths = np.array([len(i) for i in indices], dtype=np.int64)
+        index = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
+        order = np.argsort(index, kind="stable")  # rows in part order, then by index; ties keep part order
+        ranked = index[order]
+        first = np.ones(len(ranked), dtype=bool)
+        first[1:] = ranked[1:] != ranked[:-1]  # duplicates are identical re-runs of a sample: keep the first
+        rows = order[first]  # positions in the concatenation of the parts, in output order
+        starts = np.concatenate([[0], np.cumsum(lengths)])
+        part_of = np.searchsorted(starts, rows, side="right") - 1
+        tmp = self.results_file.with_name(f".{self.results_file.name}.{os.getpid()}.tmp")
+        try:
+            with pq.ParquetWriter(tmp, self.schema, compression="zstd") as writer:
+                if len(rows) == 0:
+                    writer.write_table(self.schema.empty_table(), row_group_size=ROW_GROUP)
+                loaded: dict[int, pa.Table] = {}  # the parts of the row group being written (one may straddle two)
+                for g in range(0, len(rows), ROW_GROUP):
+                    group_rows, group_parts = rows[g : g + ROW_GROUP], part_of[g : g + ROW_GROUP]
+                    needed = [int(p) for p in np.unique(group_parts)]
+                    loaded = {
+                        p: loaded[p] if p in loaded else pq.read_table(files[p], schema=self.schema) for p in needed
+                    }
+                    base = np.zeros(len(files), dtype=np.int64)  # where each needed part begins in their concatenation
+                    base[needed] = np.concatenate([[0], np.cumsum(lengths[needed])[:-1]])
+                    chunk = pa.concat_tables([loaded[p] for p in needed])
+                    chunk = chunk.take(pa.array(base[group_parts] + group_rows - starts[group_parts]))
+                    writer.write_table(chunk.replace_schema_metadata(self.schema.metadata), row_group_size=ROW_GROUP)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        os.replace(tmp, self.results_file)
+        return len(rows)
 
 
 def write_table(path: Path, table: pa.Table) -> None:
