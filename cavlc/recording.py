@@ -325,6 +325,26 @@ def blueprint(b: ViewBounds, plots: str = "margins") -> rrb.Blueprint:
         name="Road, whole run",
         visual_bounds=rrb.VisualBounds2D(x_range=(b.x_min_m, b.x_max_m), y_range=y_range),
     )
+    plots_tabs, side = _plots_and_side(plots)
+    return rrb.Blueprint(
+        rrb.Vertical(
+            follow,
+            whole,
+            rrb.Horizontal(plots_tabs, side, column_shares=[3.0, 1.4]),
+            row_shares=[1.25, 0.85, 3.9],
+        ),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+@functools.cache
+def _plots_and_side(plots: str) -> tuple[rrb.Tabs, rrb.Vertical]:
+    """The part of the layout that is the same for every run: the plots' tabs and the side column
+    (events, documents). Made once per process (a blueprint only reads them)."""
+    import rerun.blueprint as rrb
+
     tabs = []
     for group, names in SERIES_GROUPS:
         views = [
@@ -350,19 +370,7 @@ def blueprint(b: ViewBounds, plots: str = "margins") -> rrb.Blueprint:
         ),
         row_shares=[1.0, 1.0],
     )
-    return rrb.Blueprint(
-        rrb.Vertical(
-            follow,
-            whole,
-            rrb.Horizontal(
-                rrb.Tabs(*tabs, active_tab=[g for g, _ in SERIES_GROUPS].index(plots)), side, column_shares=[3.0, 1.4]
-            ),
-            row_shares=[1.25, 0.85, 3.9],
-        ),
-        rrb.TimePanel(timeline="sim_time", state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-    )
+    return rrb.Tabs(*tabs, active_tab=[g for g, _ in SERIES_GROUPS].index(plots)), side
 
 
 @functools.cache
@@ -530,6 +538,8 @@ def _ns(t_s: Sequence[float] | FloatArray) -> NDArray[np.timedelta64]:
 def _packed(rgba: Any) -> NDArray[np.uint32]:
     """Colours ``(r, g, b[, a])`` as packed ``0xRRGGBBAA``, Rerun's own encoding of a colour."""
     c = np.asarray(rgba, dtype=np.uint32)
+    if c.size == 0:
+        return np.zeros(0, dtype=np.uint32)
     c = c.reshape(-1, c.shape[-1])
     alpha = c[:, 3] if c.shape[1] == 4 else np.uint32(255)
     out = (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | alpha
@@ -695,8 +705,7 @@ def _log_documents(static: _Batch, scenario: Scenario) -> None:
 
 def _log_road(static: _Batch, b: ViewBounds) -> None:
     """The road, static: its markings as they are (``/road/world/markings``: edges, lane centres,
-    dashes) over the run's extent and, beyond it, as far as the TCAV's frame can see; the lane labels
-    of the TCAV's frame (``/road/relative/lane_labels``, in that frame)."""
+    dashes) over the run's extent and, beyond it, as far as the TCAV's frame can see."""
     import rerun as rr
 
     margin = 2.0 * b.ahead_m + _DASH_PERIOD_M
@@ -706,19 +715,12 @@ def _log_road(static: _Batch, b: ViewBounds) -> None:
         start + _DASH_M / 2.0 + _DASH_PERIOD_M * np.arange(math.ceil((x1 - start) / _DASH_PERIOD_M), dtype=np.float64)
     )
     points, colours, radii = _markings(b, x0, x1, dashes)
-    lines, dots = rr.LineStrips2D, rr.Points2D
+    lines = rr.LineStrips2D
     entity = f"{WORLD}/markings"
     static.add(entity, lines.descriptor_strips(), (points, np.full(len(colours), 2)))
     static.add(entity, lines.descriptor_colors(), colours)
     static.add(entity, lines.descriptor_radii(), radii)
     static.add(entity, lines.descriptor_draw_order(), [1.0])
-    entity = f"{RELATIVE}/lane_labels"
-    ys = road_y(np.arange(b.lanes) * b.lane_width_m)
-    static.add(entity, dots.descriptor_positions(), np.column_stack([np.full(b.lanes, -b.ahead_m + 4.0), ys]))
-    static.add(entity, dots.descriptor_labels(), [f"lane {i}" for i in range(b.lanes)])
-    static.add(entity, dots.descriptor_radii(), [0.01])
-    static.add(entity, dots.descriptor_colors(), _packed(CENTRE_COLOUR))
-    static.add(entity, dots.descriptor_draw_order(), [2.0])
 
 
 def _markings(b: ViewBounds, x0: float, x1: float, dash_x: FloatArray) -> tuple[FloatArray, Any, Any]:
@@ -751,6 +753,14 @@ def _log_road_views(steps: _Batch, static: _Batch, scenario: Scenario, rec: Reco
     _log_scene(steps, WORLD, scenario, rec)
     translation = np.column_stack([rec.tcav_x, np.zeros(rec.frames), np.zeros(rec.frames)])
     steps.add(RELATIVE, rr.Transform3D.descriptor_translation(), translation)
+    # the lane labels, in that frame at its left; on the same entity (one chunk, not a static one more)
+    dots, n = rr.Points2D, b.lanes
+    labels = np.column_stack([np.full(n, -b.ahead_m + 4.0), road_y(np.arange(n) * b.lane_width_m)])
+    steps.add(RELATIVE, dots.descriptor_positions(), np.tile(labels, (rec.frames, 1)))
+    steps.add(RELATIVE, dots.descriptor_labels(), _repeat([f"lane {i}" for i in range(n)], rec.frames))
+    steps.constant(RELATIVE, dots.descriptor_radii(), 0.01)
+    steps.add(RELATIVE, dots.descriptor_colors(), _packed([CENTRE_COLOUR] * rec.frames))
+    steps.constant(RELATIVE, dots.descriptor_draw_order(), 2.0)
     _log_vehicles(steps, RELATIVE, scenario, rec, rec.tcav_x)
 
 

@@ -271,7 +271,6 @@ def test_static_documents_and_entities(bilane: tuple[Scenario, RunResult, Path])
         f"{WORLD}/chdv_predictions",
         RELATIVE,
         f"{RELATIVE}/vehicles",
-        f"{RELATIVE}/lane_labels",
         *(f"{PLOTS}/{kind}" for kind in SERIES),
     ):
         assert e in entities, e
@@ -300,6 +299,17 @@ def test_two_runs_give_equal_recordings_with_their_own_ids(tmp_path: Path) -> No
 
     record(replace(scenario, traffic=replace(scenario.traffic, seed=scenario.traffic.seed + 1)), other)
     assert rerun_cli("rrd", "compare", str(a), str(other)).returncode != 0
+
+
+@pytest.mark.parametrize("final_state", [True, False])
+def test_a_recording_without_steps_is_still_valid(tmp_path: Path, final_state: bool) -> None:
+    """A recorder that saw no step (it was not the run's observer): the final state only, or nothing."""
+    scenario = load_scenario(SINGLE)
+    path = tmp_path / "empty.rrd"
+    assert Recorder(scenario, path).finish(run_scenario(scenario) if final_state else None) == path
+    verify(path)
+    world = temporal(path, f"{WORLD}/vehicles") if final_state else {"step": []}
+    assert len(world["step"]) == (1 if final_state else 0)
 
 
 def test_a_failing_write_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
