@@ -154,6 +154,18 @@ class StepRecord:
     plan_y_m: FloatArray
     end_x_m: float  # planned end point (nan while waiting)
     chdv_plan_x_m: dict[str, FloatArray] = field(default_factory=dict)  # role -> applied MPC's x, k = 1..Np
+    #: role -> every QP solved for that CHDV at this step (feasibility tests, relaxation levels,
+    #: fallback options): how many, the solver's iterations, and their wall time (not deterministic)
+    qp_effort: dict[str, QpEffort] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class QpEffort:
+    """The QPs one CHDV's controller solved in one step."""
+
+    qps: int
+    iterations: int  # summed over the QPs (0 where a backend reports none)
+    solve_time_s: float  # summed wall time of the solves [s]
 
 
 class Observer(Protocol):
@@ -341,6 +353,7 @@ class _Run:
         self.trace = Trace()
         self.tcav_a_prev = 0.0
         self._y_target = 0.0
+        self._effort: dict[str, list[float]] = {}  # role -> [QPs, iterations, solve time s] this step
 
     # ---- helpers --------------------------------------------------------------------------------
     @property
@@ -352,12 +365,16 @@ class _Run:
         self.events.append(ev)
         self.obs.on_event(ev)
 
-    def _count(self, sol: ChdvSolution, out: LaneChangeOutcome) -> None:
+    def _count(self, role: str, sol: ChdvSolution, out: LaneChangeOutcome) -> None:
+        effort = self._effort.setdefault(role, [0, 0, 0.0])
         for _, r in sol.attempts:
             if r.solved:
                 out.qp_solved += 1
             else:
                 out.qp_failed += 1
+            effort[0] += 1
+            effort[1] += r.iterations or 0
+            effort[2] += r.solve_time_s
 
     def _apply_events(self, sol: ChdvSolution, c: _Chdv, out: LaneChangeOutcome, lc: int) -> None:
         """Events and counters for a solution that is *applied*."""
@@ -422,8 +439,8 @@ class _Run:
     ) -> tuple[dict[str, ChdvProblem], dict[str, ChdvSolution]]:
         pbs = self._near_problems(chdvs, plan)
         sols = {r: self.mpc.solve(pb, self.solver, first, last, fallback=last >= 2) for r, pb in pbs.items()}
-        for s in sols.values():
-            self._count(s, out)
+        for role, s in sols.items():
+            self._count(role, s, out)
         return pbs, sols
 
     def _solve_far(
@@ -434,7 +451,7 @@ class _Run:
             f, n = chdvs[far_role], near[near_role]
             pb = self.mpc.far_problem(far_role, f.profile, f.state, n.x_m, n.v_mps, self._applied_input(f))
             sols[far_role] = self.mpc.solve(pb, self.solver, 0, 1, fallback=True)
-            self._count(sols[far_role], out)
+            self._count(far_role, sols[far_role], out)
         return sols
 
     def _short_gaps(self, chdvs: dict[str, _Chdv], pose: Pose) -> str:
@@ -586,7 +603,11 @@ class _Run:
             self.trace.append(r)
         end = plan.path.end_x_m if plan.path is not None else math.nan
         predicted = {r: s.x_m for r, s in sols.items()}
-        self.obs.on_step(StepRecord(self.step, self.t, lc, phase, tuple(rows), plan.x_m, plan.y_m, end, predicted))
+        effort = {r: QpEffort(int(n), int(it), t) for r, (n, it, t) in self._effort.items()}
+        self._effort = {}
+        self.obs.on_step(
+            StepRecord(self.step, self.t, lc, phase, tuple(rows), plan.x_m, plan.y_m, end, predicted, effort)
+        )
 
     # ---- the run --------------------------------------------------------------------------------
     def run(self) -> RunResult:
