@@ -1,8 +1,8 @@
-"""The benchmark suite (issue 6, first part): ratios measured in one run, never bare absolute claims.
+"""The benchmark suite (issue 6): ratios measured in one run, never bare absolute claims.
 
 Plain script (no timing assertion anywhere in the tests)::
 
-    python benchmarks/run.py [--quick] [--json PATH]
+    python benchmarks/run.py [--quick] [--json PATH] [--only NAMES]
 
 Each figure is a function; every ratio's baseline is measured in the same
 run, on the same machine:
@@ -19,24 +19,39 @@ run, on the same machine:
   tight tolerances, polished on its active set: PIQP alone was off by up to
   ~1e-3 on these QPs). A backend is marked when it is accurate (deviation
   < 1e-6, every QP the reference solved solved) and fast (median no slower
-  than the native PIQP path, the default).
+  than the native PIQP path, the default). ``--quick``: every 4th QP.
+- :func:`cvxpy_speedup`: the near-CHDV QP written in cvxpy with Parameters
+  (``benchmarks/cvxpy_near.py``) against cavlc's ``to_qp`` + native PIQP on
+  the same closed-loop problems, steady state after cvxpy's compile; its
+  solution checked against cavlc's. Target >= 20.
 - :func:`startup`: ``cavlc --help`` and ``cavlc validate scenarios/single.yaml``
   against ``python -c pass`` (medians of 5).
 - :func:`throughput`: lane changes per second per core on the quick fig7
   sweep in process, and ``worker_scaling_2`` = time(1 worker) / time(2 workers)
   on the same sweep (``run_sweep`` into temporary directories; alternated,
-  best of 2; ``--quick``: 5 samples per cell instead of 10).
+  best of 2, each 2-worker sweep starting its workers from scratch;
+  ``--quick``: 5 samples per cell instead of 10). Target >= 1.8.
+- :func:`dask_scaling`: the same sweep through a Dask ``LocalCluster`` of 2
+  worker processes (``dask_scaling_2``; the cluster's start-up apart).
+- :func:`memory`: peak RSS of a 10x larger sweep against a smaller one, each
+  in a fresh interpreter (``memory_ratio_10k_over_1k``; target: flat).
+- :func:`scaling`: time per closed-loop step against ``Np`` (5, 10, 20, 40;
+  ratios to ``Np = 10``) and time per lane change against the number of
+  lane changes in a sequence (1, 2, 4, 6; ratios to 1).
 - :func:`recording_ratio`: ``benchmarks/recording.py``'s runs, worst ratio.
 - :func:`fig7_full_seconds`: the full fig7 sweep; with ``--quick``
   extrapolated from every k-th sample of its plan run in process.
 
 ``--json PATH`` writes every figure by name (flat ``{name: number}`` under
-``"figures"``, the details under ``"details"``).
+``"figures"``, the details under ``"details"``, with each section's wall
+time and the load average before and after). ``--only`` runs a subset
+(e.g. ``--only throughput,dask``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import json
 import math
@@ -46,14 +61,16 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from cavlc.config import Scenario
+from cavlc.config import LaneChange, Scenario
 from cavlc.core.loop import run_scenario
+from cavlc.core.mpc import ChdvMpc, ChdvProblem
 from cavlc.core.qp import QP, FloatArray, NativePiqp, QPResult, constraint_residual, solve_with_qpsolvers
 from cavlc.experiments.executors import run_sweep
 from cavlc.experiments.plan import SweepPlan, plan_sweep, sample_scenario, with_reduced_grid
@@ -76,6 +93,10 @@ REFERENCE_OPTIONS: dict[str, Any] = {
 }
 #: Largest deviation of x from the reference still called accurate.
 ACCURATE = 1e-6
+#: Largest deviation of cvxpy's x (tight PIQP settings) from the exact optimum of cavlc's QP for the two to
+#: count as the same problem [m/s^2, m/s]: PIQP's own precision at those settings is ~3e-5 on these QPs
+#: (the native path's deviation, reported beside it), a different formulation would be off by far more.
+CVXPY_AGREEMENT = 1e-4
 
 Figures = dict[str, float]
 
@@ -231,8 +252,10 @@ def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
         backends[f"qpsolvers_{name}"] = lambda qp, name=name: solve_with_qpsolvers(qp, name)
     rows: dict[str, dict[str, float]] = {}
     for name, solve in backends.items():
-        _solve_all(solve, qps[: min(len(qps), 50)])  # warm-up
-        times, results = _solve_all(solve, qps)
+        with warnings.catch_warnings():  # qpsolvers warns on every sparse conversion and failed solve
+            warnings.simplefilter("ignore")
+            _solve_all(solve, qps[: min(len(qps), 50)])  # warm-up
+            times, results = _solve_all(solve, qps)
         deviation = 0.0
         missed = 0  # solved by the tight reference, not by this backend
         for ref, r, t in zip(reference, results, tight, strict=True):
@@ -266,6 +289,189 @@ def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
         fig[f"solver_{name}_missed"] = row["missed"]
     print(f"  * accurate (deviation < {ACCURATE:g}, nothing missed) and no slower than piqp_native")
     return fig, rows
+
+
+NEAR_ROLES = ("FHDV1", "PHDV1")
+
+
+def collect_near_problems(cases: list[Scenario]) -> list[tuple[ChdvMpc, ChdvProblem, int, Scenario]]:
+    """Every near-CHDV problem the closed loop casts to a QP, in order: ``(mpc, problem, level, scenario)``.
+
+    The runs use their scenario's own solver; ``ChdvMpc.to_qp`` is wrapped for
+    the duration, so the problems are exactly those the loop solved (every
+    level of the relaxation ladder it tried, feasibility checks included).
+    """
+    from unittest import mock
+
+    seen: list[tuple[ChdvMpc, ChdvProblem, int, Scenario]] = []
+    real = ChdvMpc.to_qp
+    current: list[Scenario] = []
+
+    def to_qp(self: ChdvMpc, pb: ChdvProblem, level: int) -> tuple[QP, int, int]:
+        if pb.role in NEAR_ROLES:
+            seen.append((self, pb, level, current[-1]))
+        return real(self, pb, level)
+
+    with mock.patch.object(ChdvMpc, "to_qp", to_qp):
+        for s in cases:
+            current.append(s)
+            run_scenario(s)
+    return seen
+
+
+def _median_us(times: list[float]) -> float:
+    return statistics.median(times) * 1e6
+
+
+def cvxpy_speedup(quick: bool) -> tuple[Figures, dict[str, Any]]:
+    """The near-CHDV QP in cvxpy with Parameters (``benchmarks/cvxpy_near.py``) against cavlc's path.
+
+    Same sequence of closed-loop near-CHDV problems for both (``bilane`` and
+    fig7 samples, collected by :func:`collect_near_problems`). cavlc's step:
+    ``ChdvMpc.to_qp`` + :meth:`NativePiqp.solve`. cvxpy's step: set the
+    parameters + ``problem.solve()``, each problem built once per structure;
+    its first solve (the compile) is excluded: one untimed pass over the
+    whole sequence first, for both paths. cvxpy is timed with PIQP (the same
+    solver: sparse backend, as cvxpy calls it by default, and dense, as
+    cavlc does) and with cvxpy's own default choice; ``cvxpy_speedup`` is
+    against the fastest of these. The two timed passes of each are alternated
+    and the lower median kept.
+
+    Agreement: at default settings, the largest ``|x_cvxpy - x_cavlc|``;
+    at tight PIQP settings on both sides (the formulation check), the largest
+    deviation of cvxpy's x from the exact optimum of cavlc's QP (the
+    :func:`polish`-ed tight solution).
+    """
+    import cvxpy as cp
+
+    near = _benchmark_module("cvxpy_near")
+    plan = plan_sweep(quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml")))
+    stride = 40 if quick else 10
+    cases = [load_scenario(SCENARIOS / "bilane.yaml")]
+    cases += [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, stride)]
+    collected = collect_near_problems(cases)
+    keep = 600 if quick else 6000  # evenly spread over the sequence: every k-th problem
+    items = collected[:: max(1, len(collected) // keep)]
+
+    def models(options: dict[str, Any]) -> Any:
+        cache: dict[Any, Any] = {}
+
+        def model_for(s: Scenario) -> Any:
+            key = (s.timing, s.weights, s.controller.gap_slack_weight)
+            if key not in cache:
+                cache[key] = near.CvxpyNearMpc(s, **options)
+            return cache[key]
+
+        return model_for, cache
+
+    native = NativePiqp()
+
+    def cavlc_pass() -> tuple[list[float], list[FloatArray | None]]:
+        times: list[float] = []
+        xs: list[FloatArray | None] = []
+        for mpc, pb, level, _ in items:
+            t0 = time.perf_counter()
+            qp, _, _ = mpc.to_qp(pb, level)
+            r = native.solve(qp)
+            times.append(time.perf_counter() - t0)
+            xs.append(r.x)
+        return times, xs
+
+    def cvxpy_pass(model_for: Any) -> tuple[list[float], list[FloatArray | None]]:
+        times: list[float] = []
+        xs: list[FloatArray | None] = []
+        for _, pb, level, s in items:
+            model = model_for(s)
+            t0 = time.perf_counter()
+            x = model.solve(pb, level)
+            times.append(time.perf_counter() - t0)
+            xs.append(x)
+        return times, xs
+
+    variants: dict[str, dict[str, Any]] = {
+        "cvxpy_piqp": {"solver": cp.PIQP},
+        "cvxpy_piqp_dense": {"solver": cp.PIQP, "backend": "dense"},
+        "cvxpy_default": {},
+    }
+    _, cavlc_x = cavlc_pass()  # warm-up: structures cached, solvers set up
+    runs: dict[str, list[float]] = {"cavlc": []}
+    results: dict[str, list[FloatArray | None]] = {"cavlc": cavlc_x}
+    compile_s: dict[str, float] = {}
+    structures = 0
+    chosen: dict[str, str] = {}
+    makers = {name: models(opts) for name, opts in variants.items()}
+    for name, (model_for, cache) in makers.items():
+        _, results[name] = cvxpy_pass(model_for)  # first pass: compiles each structure (not timed)
+        compile_s[name] = sum(m.compile_s for m in cache.values())
+        structures = max(structures, sum(m.n_structures for m in cache.values()))
+        solver_names = {m.last_solver for m in cache.values() if m.last_solver}
+        chosen[name] = ",".join(sorted(solver_names))
+        runs[name] = []
+    for _ in range(2):  # alternated: a burst of load elsewhere hits every path alike
+        runs["cavlc"].append(_median_us(cavlc_pass()[0]))
+        for name, (model_for, _) in makers.items():
+            runs[name].append(_median_us(cvxpy_pass(model_for)[0]))
+    us = {name: min(v) for name, v in runs.items()}
+
+    def deviation(a: list[FloatArray | None], b: list[FloatArray | None]) -> tuple[float, int, int]:
+        worst, only_a, only_b = 0.0, 0, 0
+        for x, y in zip(a, b, strict=True):
+            if x is not None and y is not None:
+                worst = max(worst, float(np.max(np.abs(x - y))))
+            only_a += x is not None and y is None
+            only_b += x is None and y is not None
+        return worst, only_a, only_b
+
+    # the formulation check: both at tight PIQP settings, cvxpy against the exact optimum of cavlc's QP
+    tight_native = NativePiqp(REFERENCE_OPTIONS)
+    exact: list[FloatArray | None] = []
+    for mpc, pb, level, _ in items:
+        qp, _, _ = mpc.to_qp(pb, level)
+        r = tight_native.solve(qp)
+        exact.append(None if r.x is None else polish(qp, r.x))
+    tight_for, _ = models({"solver": cp.PIQP, **REFERENCE_OPTIONS})
+    _, tight_cvxpy = cvxpy_pass(tight_for)
+    tight_dev, _, _ = deviation(exact, tight_cvxpy)
+    # cavlc's own precision at the same settings, for scale
+    native_tight_dev, _, _ = deviation(
+        exact, [tight_native.solve(mpc.to_qp(pb, level)[0]).x for mpc, pb, level, _ in items]
+    )
+    n_exact = sum(x is not None for x in exact)
+
+    fig: Figures = {"cvxpy_qps": float(len(items)), "cvxpy_structures": float(structures)}
+    fig["cvxpy_cavlc_us_per_step"] = us["cavlc"]
+    print(
+        f"cvxpy: {len(items)} closed-loop near-CHDV problems ({len(cases)} runs, {structures} structures); "
+        f"medians per step, best of 2 alternated passes after an untimed (compiling) pass"
+    )
+    print(f"  cavlc (to_qp + NativePiqp.solve)  {us['cavlc']:8.1f} us")
+    fastest = min(variants, key=lambda k: us[k])
+    for name in variants:
+        dev, only_cavlc, only_cvxpy = deviation(results["cavlc"], results[name])
+        ratio = us[name] / us["cavlc"]
+        fig[f"{name}_us_per_step"] = us[name]
+        fig[f"{name}_ratio_to_cavlc"] = ratio
+        fig[f"{name}_compile_s"] = compile_s[name]
+        fig[f"{name}_max_deviation_default"] = dev
+        fig[f"{name}_solved_only_by_cavlc"] = float(only_cavlc)
+        fig[f"{name}_solved_only_by_cvxpy"] = float(only_cvxpy)
+        print(
+            f"  {name:<32} {us[name]:8.1f} us ({ratio:5.1f}x cavlc; solver {chosen[name]}; first solves "
+            f"{compile_s[name]:.2f} s); max |x - x_cavlc| {dev:.1e} at default settings; solved only by cavlc "
+            f"{only_cavlc}, only by cvxpy {only_cvxpy}"
+        )
+    fig["cvxpy_speedup"] = us[fastest] / us["cavlc"]
+    fig["cvxpy_max_deviation_tight"] = tight_dev
+    fig["cvxpy_cavlc_max_deviation_tight"] = native_tight_dev
+    fig["cvxpy_tight_reference_qps"] = float(n_exact)
+    print(
+        f"  cvxpy_speedup {fig['cvxpy_speedup']:.1f}x (against the fastest, {fastest}; target >= 20x); formulation "
+        f"check at tight PIQP settings, over the {n_exact} QPs with an exact optimum: max |x_cvxpy - x_exact| "
+        f"{tight_dev:.1e} (tolerance {CVXPY_AGREEMENT:g}; cavlc's own at those settings {native_tight_dev:.1e})"
+    )
+    if tight_dev > CVXPY_AGREEMENT:
+        print(f"  WARNING: cvxpy's solution differs from cavlc's by more than {CVXPY_AGREEMENT:g}")
+    return fig, {"us_per_step": us, "passes_us": runs, "solver": chosen}
 
 
 def _median_run(cmd: list[str], repeats: int = 5) -> float:
@@ -303,51 +509,339 @@ def _lane_changes(run: Any) -> int:
     return int(sum(v or 0 for v in run.results.column("lane_changes").to_pylist()))
 
 
+def stop_fork_server() -> None:
+    """End this process's multiprocessing fork server (if any): the next pool starts its workers from scratch.
+
+    ``run_sweep`` forks its pool workers from a fork server that stays up for
+    the process's later sweeps; a benchmark of *one* sweep must not inherit
+    the previous one's. There is no public call for it (CPython's own tests
+    use this one).
+    """
+    from multiprocessing import forkserver
+
+    server: Any = getattr(forkserver, "_forkserver", None)
+    if server is not None:
+        server._stop()
+
+
 def throughput(quick: bool) -> Figures:
     """Lane changes per second per core on the quick fig7 sweep, 1 worker vs 2 workers.
 
     The two are alternated (1, 2, 1, 2) and the faster of each kept, so that
     a burst of load from elsewhere (the machine may be shared) does not
-    decide the ratio. ``--quick``: the quick grid with 5 samples per cell.
+    decide the ratio. Each 2-worker sweep starts its worker processes from
+    scratch, as a ``cavlc sweep`` would (:func:`stop_fork_server`); a fifth
+    sweep, on 2 workers forked from the server the previous one left running
+    (what a process's later sweeps get, e.g. in ``cavlc calibrate``), is
+    reported apart. ``--quick``: the quick grid with 5 samples per cell.
     """
-    base = quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml"))
-    if quick:
-        base = with_reduced_grid(base, values={}, samples=5)
-    plan = plan_sweep(base)
+    plan = _throughput_plan(quick)
     times: dict[int, list[float]] = {1: [], 2: []}
     n = 0
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(2):
             for workers in (1, 2):
+                if workers > 1:
+                    stop_fork_server()
                 run = run_sweep(plan, Path(tmp) / f"w{workers}.{k}", workers=workers)
                 times[workers].append(run.wall_time_s)
                 n = _lane_changes(run)
+        warm = run_sweep(plan, Path(tmp) / "w2.warm", workers=2).wall_time_s
     one, two = min(times[1]), min(times[2])
     fig = {
         "throughput_samples": float(plan.n_samples),
         "throughput_lane_changes": float(n),
         "throughput_1_worker_s": one,
         "throughput_2_workers_s": two,
+        "throughput_2_workers_warm_server_s": warm,
         "lane_changes_per_s_per_core": n / one,
         "lane_changes_per_s_per_core_2_workers": n / two / 2,
         "worker_scaling_2": one / two,
+        "worker_scaling_2_warm_server": one / warm,
     }
     print(
         f"throughput: quick fig7 sweep, {plan.n_samples} samples, {n} lane changes (best of 2, alternated): "
         f"1 worker {one:.1f} s ({fig['lane_changes_per_s_per_core']:.0f} lane changes/s/core), 2 workers {two:.1f} s "
         f"({fig['lane_changes_per_s_per_core_2_workers']:.0f}/s/core); worker_scaling_2 "
-        f"{fig['worker_scaling_2']:.2f}x (ideal 2, {os.cpu_count()} CPUs)"
+        f"{fig['worker_scaling_2']:.2f}x (ideal 2, {os.cpu_count()} CPUs); a later sweep in the same process "
+        f"(fork server up) {warm:.1f} s, {fig['worker_scaling_2_warm_server']:.2f}x"
     )
     return fig
 
 
-def _recording_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("cavlc_benchmark_recording", ROOT / "benchmarks" / "recording.py")
+def _throughput_plan(quick: bool) -> SweepPlan:
+    """The sweep of :func:`throughput`: the quick fig7 grid (``--quick``: 5 samples per cell instead of 10)."""
+    base = quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml"))
+    if quick:
+        base = with_reduced_grid(base, values={}, samples=5)
+    return plan_sweep(base)
+
+
+def dask_scaling(quick: bool, one_worker_s: float) -> Figures:
+    """:func:`throughput`'s sweep through a Dask ``LocalCluster`` (2 worker processes, 1 thread each).
+
+    ``run_sweep(..., scheduler=address)``, the project's Dask executor, best of
+    2 runs; ``dask_scaling_2`` = :func:`throughput`'s in-process time (same
+    run, same sweep) over the Dask time. The cluster's start-up (scheduler,
+    nannies, workers, and each worker importing cavlc's worker module) is
+    timed apart and not counted.
+    """
+    from distributed import Client, LocalCluster
+
+    plan = _throughput_plan(quick)
+    t0 = time.perf_counter()
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None)
+    try:
+        with Client(cluster) as client:
+            client.run(importlib.import_module, "cavlc.experiments.worker")  # what the first task would import
+        startup_s = time.perf_counter() - t0
+        times = []
+        with tempfile.TemporaryDirectory() as tmp:
+            for k in range(2):
+                run = run_sweep(plan, Path(tmp) / f"dask.{k}", scheduler=cluster.scheduler_address)
+                times.append(run.wall_time_s)
+    finally:
+        cluster.close()
+    best = min(times)
+    fig = {
+        "dask_cluster_startup_s": startup_s,
+        "dask_2_workers_s": best,
+        "dask_2_workers_first_s": times[0],
+        "dask_scaling_2": one_worker_s / best,
+    }
+    print(
+        f"dask: LocalCluster (2 processes x 1 thread, 127.0.0.1) started in {startup_s:.1f} s (not counted); "
+        f"{plan.n_samples} samples in {best:.1f} s (best of 2; first {times[0]:.1f} s): dask_scaling_2 "
+        f"{fig['dask_scaling_2']:.2f}x against 1 worker in process ({one_worker_s:.1f} s)"
+    )
+    return fig
+
+
+#: A sweep run alone in a fresh interpreter by :func:`memory`; prints its own peak RSS as JSON.
+MEMORY_CHILD = """
+import dataclasses, json, resource, sys, time
+from pathlib import Path
+from cavlc.experiments.executors import run_sweep
+from cavlc.experiments.plan import plan_sweep, with_reduced_grid
+from cavlc.scenario import load_scenario
+
+args = json.loads(sys.argv[1])
+base = load_scenario(Path(args["scenario"]))
+if args["max_time_s"] is not None:
+    base = dataclasses.replace(base, timing=dataclasses.replace(base.timing, max_time_s=args["max_time_s"]))
+values = {a.field: a.values[: args["values_per_axis"]] for a in base.sweep.axes}
+plan = plan_sweep(with_reduced_grid(base, values=values, samples=args["samples"]))
+t0 = time.perf_counter()
+run = run_sweep(plan, Path(args["out"]), workers=args["workers"])
+print(json.dumps({
+    "samples": plan.n_samples, "rows": run.rows, "wall_s": time.perf_counter() - t0,
+    "driver_peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+}))
+"""
+
+
+def _tree_rss_kb(root: int) -> int:
+    """Resident memory of ``root`` and all its descendants now [kB] (from /proc; 0 for a process gone)."""
+    parents: dict[int, int] = {}
+    rss: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            text = Path(f"/proc/{entry}/status").read_text()
+        except OSError:
+            continue
+        fields = dict(line.split(":", 1) for line in text.splitlines() if ":" in line)
+        parents[int(entry)] = int(fields.get("PPid", "0").strip() or 0)
+        rss[int(entry)] = int(fields.get("VmRSS", "0 kB").split()[0])
+    tree, frontier = {root}, [root]
+    while frontier:
+        p = frontier.pop()
+        children = [c for c, pp in parents.items() if pp == p and c not in tree]
+        tree.update(children)
+        frontier.extend(children)
+    return sum(rss.get(p, 0) for p in tree)
+
+
+def _measure_sweep_memory(args: dict[str, Any]) -> dict[str, float]:
+    """Run :data:`MEMORY_CHILD`; its driver's peak RSS (its own ``ru_maxrss``) and the process tree's, sampled."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", MEMORY_CHILD, json.dumps(args)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    tree_peak = 0
+    while proc.poll() is None:
+        tree_peak = max(tree_peak, _tree_rss_kb(proc.pid))
+        time.sleep(0.1)
+    out, _ = proc.communicate()
+    if proc.returncode != 0:
+        raise RuntimeError(f"the memory sweep failed (exit {proc.returncode})")
+    found = json.loads(out.strip().splitlines()[-1])
+    found["tree_peak_kb"] = tree_peak
+    return {k: float(v) for k, v in found.items()}
+
+
+def memory(quick: bool) -> Figures:
+    """Peak RSS of a sweep of N samples against one of N/10 (each in a fresh interpreter, 2 worker processes).
+
+    The driver's peak (``ru_maxrss`` of the process that runs ``run_sweep``:
+    where results would pile up if they did not stream to disk) gives
+    ``memory_ratio_10k_over_1k``; the whole process tree's (driver, fork
+    server, workers), sampled every 0.1 s from /proc, is reported beside it.
+    Full: the fig7 scenario on 5 x 5 cells, 4 patterns, 10 and 100 samples a
+    cell (1,000 and 10,000). ``--quick``: 200 and 2,000 samples of the same
+    sweep cut to one simulated step (``timing.max_time`` 0.2 s), so that a
+    sample costs little; the rows (what could pile up) have the same columns.
+    """
+    small, large = (2, 20) if quick else (10, 100)
+    runs: dict[int, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for samples in (small, large):
+            args = {
+                "scenario": str(SCENARIOS / "fig7_feasibility.yaml"),
+                "max_time_s": 0.2 if quick else None,
+                "values_per_axis": 5,
+                "samples": samples,
+                "workers": 2,
+                "out": str(Path(tmp) / f"m{samples}"),
+            }
+            runs[samples] = _measure_sweep_memory(args)
+    a, b = runs[small], runs[large]
+    na, nb = int(a["samples"]), int(b["samples"])
+    fig: Figures = {
+        "memory_small_samples": float(na),
+        "memory_large_samples": float(nb),
+        "memory_driver_peak_mb_small": a["driver_peak_kb"] / 1024,
+        "memory_driver_peak_mb_large": b["driver_peak_kb"] / 1024,
+        "memory_tree_peak_mb_small": a["tree_peak_kb"] / 1024,
+        "memory_tree_peak_mb_large": b["tree_peak_kb"] / 1024,
+        "memory_ratio_10k_over_1k": b["driver_peak_kb"] / a["driver_peak_kb"],
+        "memory_tree_ratio_10k_over_1k": b["tree_peak_kb"] / a["tree_peak_kb"] if a["tree_peak_kb"] else math.nan,
+    }
+    what = "one-step samples" if quick else "fig7 samples"
+    print(
+        f"memory: {na} vs {nb} {what} ({'quick: stands for 1k vs 10k' if quick else 'full'}), 2 workers, fresh "
+        f"interpreters: driver peak {fig['memory_driver_peak_mb_small']:.0f} -> "
+        f"{fig['memory_driver_peak_mb_large']:.0f} MB, memory_ratio_10k_over_1k "
+        f"{fig['memory_ratio_10k_over_1k']:.2f}x; "
+        f"process tree {fig['memory_tree_peak_mb_small']:.0f} -> {fig['memory_tree_peak_mb_large']:.0f} MB "
+        f"({fig['memory_tree_ratio_10k_over_1k']:.2f}x); wall {a['wall_s']:.1f} s and {b['wall_s']:.1f} s"
+    )
+    return fig
+
+
+def with_horizon(s: Scenario, Np: int) -> Scenario:
+    """``s`` with prediction horizon ``Np`` and control horizon ``Nc = Np - 1`` (the paper's relation)."""
+    return dataclasses.replace(s, timing=dataclasses.replace(s.timing, prediction_horizon=Np, control_horizon=Np - 1))
+
+
+def lane_change_sequence(n: int, seed: int) -> Scenario:
+    """``bilane`` stretched to ``n`` lane changes (lanes 0 -> ... -> n), its two target lanes' CHDVs alternating."""
+    base = load_scenario(SCENARIOS / "bilane.yaml")
+    lcs = tuple(
+        LaneChange(j + 1, tuple(dataclasses.replace(c, id=f"lc{j}.{c.role}") for c in base.lane_changes[j % 2].chdvs))
+        for j in range(n)
+    )
+    return dataclasses.replace(
+        base,
+        name=f"sequence_{n}",
+        road=dataclasses.replace(base.road, lanes=n + 1),
+        lane_changes=lcs,
+        timing=dataclasses.replace(base.timing, max_time_s=20.0 * n),
+        traffic=dataclasses.replace(base.traffic, seed=seed),
+    )
+
+
+def _timed_run(s: Scenario) -> tuple[float, Any]:
+    t0 = time.perf_counter()
+    result = run_scenario(s)
+    return time.perf_counter() - t0, result
+
+
+def scaling(quick: bool) -> tuple[Figures, dict[str, Any]]:
+    """Time per closed-loop step against ``Np``, and time per lane change against the sequence's length.
+
+    Horizon: ``bilane`` and fig7 samples (quick: 3, full: 12) with ``Np`` = 5,
+    10, 20, 40 and ``Nc = Np - 1``; per ``Np`` the wall time of every run over
+    their steps, rounds alternated over ``Np`` (quick 1 round, full 3) and the
+    best kept. Sequences: ``bilane`` stretched to 1, 2, 4, 6 lane changes
+    (seeds: quick 2, full 6), time over the lane changes attempted (a failed
+    lane change ends its sequence). Ratios to ``Np = 10`` and to 1 lane change.
+    """
+    plan = plan_sweep(quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml")))
+    n_samples, rounds, seeds = (3, 1, 2) if quick else (12, 3, 6)
+    stride = plan.n_samples // n_samples
+    base = [load_scenario(SCENARIOS / "bilane.yaml")]
+    base += [sample_scenario(plan, plan.spec(i)) for i in range(stride // 2, plan.n_samples, stride)][:n_samples]
+    horizons = (5, 10, 20, 40)
+    run_scenario(with_horizon(base[0], 40))  # warm-up
+    per_step: dict[int, list[float]] = {n: [] for n in horizons}
+    steps: dict[int, int] = {}
+    for _ in range(rounds):
+        for Np in horizons:
+            wall, n_steps = 0.0, 0
+            for s in base:
+                t, result = _timed_run(with_horizon(s, Np))
+                wall += t
+                n_steps += result.steps
+            per_step[Np].append(wall / n_steps)
+            steps[Np] = n_steps
+    best = {n: min(v) for n, v in per_step.items()}
+    fig: Figures = {"scaling_horizon_runs": float(len(base))}
+    for Np in horizons:
+        fig[f"step_time_np{Np}_us"] = best[Np] * 1e6
+        fig[f"step_time_np{Np}_over_np10"] = best[Np] / best[10]
+    print(
+        f"scaling, horizon: {len(base)} runs (bilane + {len(base) - 1} fig7 samples), Nc = Np - 1, best of {rounds}: "
+        + ", ".join(
+            f"Np={n} {best[n] * 1e6:.0f} us/step ({steps[n]} steps, {best[n] / best[10]:.2f}x)" for n in horizons
+        )
+    )
+    lengths = (1, 2, 4, 6)
+    per_lc: dict[int, float] = {}
+    attempted: dict[int, int] = {}
+    completed: dict[int, int] = {}
+    run_scenario(lane_change_sequence(2, 0))  # warm-up
+    for n in lengths:
+        wall, tried, done = 0.0, 0, 0
+        for seed in range(seeds):
+            t, result = _timed_run(lane_change_sequence(n, seed))
+            wall += t
+            tried += sum(o.status != "not_attempted" for o in result.outcomes)
+            done += sum(o.status == "completed" for o in result.outcomes)
+        per_lc[n] = wall / max(tried, 1)
+        attempted[n], completed[n] = tried, done
+    for n in lengths:
+        fig[f"lane_change_time_{n}_ms"] = per_lc[n] * 1e3
+        fig[f"lane_change_time_{n}_over_1"] = per_lc[n] / per_lc[1]
+        fig[f"lane_change_attempted_{n}"] = float(attempted[n])
+        fig[f"lane_change_completed_{n}"] = float(completed[n])
+    print(
+        f"scaling, sequence length ({seeds} seeds each): "
+        + ", ".join(
+            f"{n} lane changes {per_lc[n] * 1e3:.0f} ms per lane change ({completed[n]}/{attempted[n]} completed/"
+            f"attempted, {per_lc[n] / per_lc[1]:.2f}x)"
+            for n in lengths
+        )
+    )
+    return fig, {"horizon_us_per_step": {str(n): v for n, v in per_step.items()}}
+
+
+def _benchmark_module(name: str) -> ModuleType:
+    """``benchmarks/NAME.py`` (a sibling script, not part of the package)."""
+    key = f"cavlc_benchmark_{name}"
+    if key in sys.modules:
+        return sys.modules[key]
+    spec = importlib.util.spec_from_file_location(key, ROOT / "benchmarks" / f"{name}.py")
     if spec is None or spec.loader is None:
-        raise RuntimeError("cannot load benchmarks/recording.py")
+        raise RuntimeError(f"cannot load benchmarks/{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[key] = module  # dataclasses look their module up while it is executed
     spec.loader.exec_module(module)
     return module
+
+
+def _recording_module() -> ModuleType:
+    return _benchmark_module("recording")
 
 
 def recording_ratio(repeats: int) -> tuple[Figures, dict[str, Any]]:
@@ -394,6 +888,7 @@ def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
             fig["fig7_full_seconds_2_workers"] = one / scaling_2
             text += f", {one / scaling_2:.0f} s on 2 workers (by worker_scaling_2)"
     else:
+        stop_fork_server()  # as a fresh ``cavlc sweep`` would start
         with tempfile.TemporaryDirectory() as tmp:
             run = run_sweep(plan, Path(tmp) / "fig7")
         fig["fig7_full_seconds"] = run.wall_time_s
@@ -402,35 +897,99 @@ def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
     return fig
 
 
+#: The benchmarks ``--only`` can pick, in the order they run.
+BENCHMARKS = ("overhead", "solvers", "cvxpy", "startup", "throughput", "dask", "memory", "scaling", "recording", "fig7")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer runs and repeats; fig7 full extrapolated")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the figures as JSON")
+    parser.add_argument(
+        "--only",
+        default=",".join(BENCHMARKS),
+        metavar="NAMES",
+        help="comma-separated subset of: " + ",".join(BENCHMARKS),
+    )
     args = parser.parse_args()
+    only = [name.strip() for name in args.only.split(",") if name.strip()]
+    unknown = sorted(set(only) - set(BENCHMARKS))
+    if unknown:
+        parser.error(f"--only: expected names among {', '.join(BENCHMARKS)}, found {', '.join(unknown)}")
     t0 = time.perf_counter()
     load_before = os.getloadavg()[0]
     figures: Figures = {}
     details: dict[str, Any] = {}
 
-    cases = closed_loop_cases(args.quick)
-    fig, qps = overhead_ratio(cases)
-    figures.update(fig)
-    fig, details["solvers"] = solvers(qps)
-    figures.update(fig)
-    figures.update(startup())
-    figures.update(throughput(args.quick))
-    fig, details["recording"] = recording_ratio(3 if args.quick else 15)
-    figures.update(fig)
-    figures.update(fig7_full_seconds(args.quick, figures.get("worker_scaling_2")))
+    sections: dict[str, float] = {}
+    details["section_wall_s"] = sections
+
+    def section(name: str, t_start: float) -> None:
+        sections[name] = time.perf_counter() - t_start
+
+    if "overhead" in only or "solvers" in only:
+        t = time.perf_counter()
+        fig, qps = overhead_ratio(closed_loop_cases(args.quick))
+        figures.update(fig)
+        section("overhead", t)
+        if "solvers" in only:
+            t = time.perf_counter()
+            fig, details["solvers"] = solvers(qps[::4] if args.quick else qps)
+            figures.update(fig)
+            section("solvers", t)
+    if "cvxpy" in only:
+        t = time.perf_counter()
+        fig, details["cvxpy"] = cvxpy_speedup(args.quick)
+        figures.update(fig)
+        section("cvxpy", t)
+    if "startup" in only:
+        t = time.perf_counter()
+        figures.update(startup())
+        section("startup", t)
+    if "throughput" in only:
+        t = time.perf_counter()
+        figures.update(throughput(args.quick))
+        section("throughput", t)
+    if "dask" in only:
+        t = time.perf_counter()
+        one = figures.get("throughput_1_worker_s")
+        if one is None:  # without throughput(): its in-process baseline, once
+            with tempfile.TemporaryDirectory() as tmp:
+                one = run_sweep(_throughput_plan(args.quick), Path(tmp) / "w1", workers=1).wall_time_s
+        figures.update(dask_scaling(args.quick, one))
+        section("dask", t)
+    if "memory" in only:
+        t = time.perf_counter()
+        figures.update(memory(args.quick))
+        section("memory", t)
+    if "scaling" in only:
+        t = time.perf_counter()
+        fig, details["scaling"] = scaling(args.quick)
+        figures.update(fig)
+        section("scaling", t)
+    if "recording" in only:
+        t = time.perf_counter()
+        fig, details["recording"] = recording_ratio(3 if args.quick else 15)
+        figures.update(fig)
+        section("recording", t)
+    if "fig7" in only:
+        t = time.perf_counter()
+        figures.update(fig7_full_seconds(args.quick, figures.get("worker_scaling_2")))
+        section("fig7", t)
 
     figures["benchmark_wall_s"] = time.perf_counter() - t0
-    print(f"benchmark wall time {figures['benchmark_wall_s']:.0f} s ({'quick' if args.quick else 'full'})")
+    print(
+        f"benchmark wall time {figures['benchmark_wall_s']:.0f} s ({'quick' if args.quick else 'full'}; "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in sections.items())
+        + f"; load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after)"
+    )
     bad = sorted(k for k, v in figures.items() if not math.isfinite(v))
     if bad:
         print(f"not finite: {bad}")
     if args.json is not None:
         doc = {
             "quick": args.quick,
+            "only": only,
             "cpus": os.cpu_count(),
             "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
             "figures": figures,
