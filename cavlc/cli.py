@@ -96,10 +96,19 @@ def run(
     ] = None,
     no_record: Annotated[bool, typer.Option("--no-record", help="Write no Rerun recording.")] = False,
     spawn: Annotated[bool, typer.Option("--spawn", help="Also open the recording in the Rerun viewer.")] = False,
+    timings: Annotated[
+        bool,
+        typer.Option(
+            "--timings",
+            help="Also record each CHDV's QP solve time per step [ms]. Wall-clock times: the recording then "
+            "differs from run to run (without it, two runs of a scenario give equal recordings).",
+        ),
+    ] = False,
 ) -> None:
     """Run the closed-loop cooperative MPC on a scenario and print a summary per lane change.
 
-    Every step is recorded to a Rerun file (``rerun recordings/<name>.rrd`` shows it) unless --no-record.
+    Every step is recorded to a Rerun file (``rerun recordings/<name>.rrd`` shows it) unless --no-record;
+    with --timings it also holds the QP solve times, and then differs from run to run.
 
     Exit code 0 when the run completed (a failed lane change is a result), 2 for bad input.
     """
@@ -110,8 +119,8 @@ def run(
 
     if trace is not None:
         trace_format(trace)  # a bad extension is bad input, found before the run
-    if no_record and (out is not None or spawn):
-        typer.echo("error: --no-record excludes --out and --spawn", err=True)
+    if no_record and (out is not None or spawn or timings):
+        typer.echo("error: --no-record excludes --out, --spawn and --timings", err=True)
         raise typer.Exit(EXIT_BAD_INPUT)
     if out is not None and out.suffix.lower() != ".rrd":
         typer.echo(f"error: --out: expected a file name ending in .rrd, found {out.suffix or 'none'!r}", err=True)
@@ -133,7 +142,7 @@ def run(
     if not no_record:
         from cavlc.recording import Recorder, default_path
 
-        recorder = Recorder(scenario, out if out is not None else default_path(scenario))
+        recorder = Recorder(scenario, out if out is not None else default_path(scenario), timings=timings)
     result = run_scenario(scenario, recorder)
     recorded = recorder.finish(result) if recorder is not None else None
     columns = result.trace_columns()

@@ -96,12 +96,18 @@ SERIES: dict[str, tuple[str, bool]] = {
     "circle_margin": ("circle margin: distance − 2R [m]", False),
     "velocity_margin": ("velocity margin [m/s]", False),
     "status": ("status code", True),
+    "qps": ("QPs solved per step", False),
+    "iterations": ("solver iterations per step", False),
+    "solve_time": ("solve time per step [ms]", False),
 }
 SERIES_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("margins", ("gap_margin", "circle_margin", "velocity_margin")),
     ("motion", ("x", "v", "a", "jerk")),
-    ("solver", ("velocity_slack", "status")),
+    ("solver", ("velocity_slack", "status", "qps", "iterations", "solve_time")),
 )
+#: Series of wall-clock times, recorded only when asked (``Recorder(..., timings=True)``): they
+#: differ from run to run, so that two recordings of the same run would no longer compare equal.
+TIMING_SERIES = frozenset({"solve_time"})
 
 #: Reference of each CHDV role for its margins: the vehicle it is constrained against.
 REFERENCE = {"FHDV1": "TCAV", "PHDV1": "TCAV", "FHDV2": "FHDV1", "PHDV2": "PHDV1"}
@@ -184,6 +190,9 @@ class Recorded:
     a: FloatArray  # (R,) [m/s^2]
     jerk: FloatArray  # (R,) [m/s^3]
     slack: FloatArray  # (R,) [m/s]
+    qps: FloatArray  # (R,) QPs the CHDV's controller solved at the step (NaN: none, e.g. the TCAV)
+    iterations: FloatArray  # (R,) solver iterations of those QPs (NaN: none)
+    solve_ms: FloatArray  # (R,) their wall-clock solve time [ms] (NaN: none)
     tcav_x: FloatArray  # (F,) [m]
     plan_points: FloatArray  # (P, 2) the TCAV's plans, k = 0..Np (0: its position)
     plan_counts: IntArray  # (F,) points of the frame's plan (0: none)
@@ -228,11 +237,12 @@ class Recorded:
         )
         plan_counts = np.zeros(len(frames_rows), dtype=np.int64)
         plan_counts[with_plan] = plan_lengths
-        # each CHDV's prediction from its position, on its lane
+        # each CHDV's prediction from its position, on its lane; the QPs its controller solved
         pred_x0, pred_y, pred_rest, pred_frame, pred_row = [], [], [], [], []
+        effort = np.full((len(flat), 3), np.nan)
         i = 0
         for f, r in enumerate(steps):
-            plans = r.chdv_plan_x_m
+            plans, efforts = r.chdv_plan_x_m, r.qp_effort
             for row in r.rows:
                 rest = plans.get(row.role)
                 if rest is not None:
@@ -241,6 +251,9 @@ class Recorded:
                     pred_rest.append(rest)
                     pred_frame.append(f)
                     pred_row.append(i)
+                e = efforts.get(row.role)
+                if e is not None and row.lane_change == r.lane_change:
+                    effort[i] = (e.qps, e.iterations, e.solve_time_s * 1e3)
                 i += 1
         pred_points, pred_lengths = _strips(np.array(pred_x0), np.array(pred_y), pred_rest, None)
         return Recorded(
@@ -262,6 +275,9 @@ class Recorded:
             a=np.array(a, dtype=np.float64),
             jerk=np.array(jerk, dtype=np.float64),
             slack=np.array(slack, dtype=np.float64),
+            qps=effort[:, 0],
+            iterations=effort[:, 1],
+            solve_ms=effort[:, 2],
             tcav_x=tcav_x,
             plan_points=plan_points,
             plan_counts=plan_counts,
@@ -306,9 +322,9 @@ class ViewBounds:
     lane_width_m: float
 
 
-def blueprint(b: ViewBounds, plots: str = "margins") -> rrb.Blueprint:
+def blueprint(b: ViewBounds, plots: str = "margins", timings: bool = False) -> rrb.Blueprint:
     """The viewer layout: the road in the TCAV's frame, the whole road, plots by kind (the tab ``plots``
-    in front, see ``SERIES_GROUPS``), events, documents."""
+    in front, see ``SERIES_GROUPS``; the solve times' plot only with ``timings``), events, documents."""
     import rerun.blueprint as rrb
 
     w = b.lane_width_m
@@ -325,7 +341,7 @@ def blueprint(b: ViewBounds, plots: str = "margins") -> rrb.Blueprint:
         name="Road, whole run",
         visual_bounds=rrb.VisualBounds2D(x_range=(b.x_min_m, b.x_max_m), y_range=y_range),
     )
-    plots_tabs, side = _plots_and_side(plots)
+    plots_tabs, side = _plots_and_side(plots, timings)
     return rrb.Blueprint(
         rrb.Vertical(
             follow,
@@ -339,14 +355,21 @@ def blueprint(b: ViewBounds, plots: str = "margins") -> rrb.Blueprint:
     )
 
 
+def series_kinds(timings: bool = False) -> tuple[str, ...]:
+    """The kinds of series a recording holds (``SERIES``; those of ``TIMING_SERIES`` only with ``timings``)."""
+    return tuple(k for k in SERIES if timings or k not in TIMING_SERIES)
+
+
 @functools.cache
-def _plots_and_side(plots: str) -> tuple[rrb.Tabs, rrb.Vertical]:
+def _plots_and_side(plots: str, timings: bool) -> tuple[rrb.Tabs, rrb.Vertical]:
     """The part of the layout that is the same for every run: the plots' tabs and the side column
     (events, documents). Made once per process (a blueprint only reads them)."""
     import rerun.blueprint as rrb
 
+    kinds = series_kinds(timings)
     tabs = []
-    for group, names in SERIES_GROUPS:
+    for group, all_names in SERIES_GROUPS:
+        names = [n for n in all_names if n in kinds]
         views = [
             rrb.TimeSeriesView(
                 origin=f"{PLOTS}/{n}",
@@ -428,9 +451,11 @@ class Recorder:
     Nothing touches the disk before :meth:`finish`: a run that raises writes nothing.
     """
 
-    def __init__(self, scenario: Scenario, path: str | Path) -> None:
+    def __init__(self, scenario: Scenario, path: str | Path, *, timings: bool = False) -> None:
         self.scenario = scenario
         self.path = Path(path)
+        #: also record each CHDV's wall-clock solve time (``TIMING_SERIES``): the file then differs run to run
+        self.timings = timings
         self.recording_id = str(uuid.uuid4())
         self._steps: list[StepRecord] = []
         self._events: list[Event] = []
@@ -482,14 +507,14 @@ class Recorder:
 
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
         stream.set_log_time_enabled(False)
-        stream.save(path, default_blueprint=blueprint(bounds))
+        stream.save(path, default_blueprint=blueprint(bounds, timings=self.timings))
         stream.send_recording_name(self.scenario.name)
         static = _Batch(1)
         _log_documents(static, self.scenario)
         if rec.frames:
             steps = _Batch(rec.frames, step=rec.step, sim_time=_ns(rec.t_s))
             _log_road_views(steps, static, self.scenario, rec, bounds)
-            _log_series(steps, self.scenario, rec)
+            _log_series(steps, self.scenario, rec, series_kinds(self.timings))
         else:
             _log_road(static, bounds)
         static.send(stream)
@@ -859,7 +884,7 @@ def _firsts(lengths: IntArray, n: int) -> NDArray[np.bool_]:
 NO_VALUE = math.inf
 
 
-def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded) -> None:
+def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded, kinds: Sequence[str]) -> None:
     """One entity per kind, ``/plots/<kind>``, with one scalar per vehicle at every frame: instance
     ``i`` is the series of one vehicle (the TCAV first where the kind applies to it, then the CHDVs
     lane change by lane change, rear to front), named by its id and coloured by its role
@@ -915,6 +940,9 @@ def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded) -> None:
         "gap_margin": (s * dx - gap_l, has_ref),
         "circle_margin": (np.hypot(dx, dy) - two_r, has_ref),
         "velocity_margin": (s * dv, has_ref),
+        "qps": (rec.qps, known & ~np.isnan(rec.qps)),
+        "iterations": (rec.iterations, known & ~np.isnan(rec.iterations)),
+        "solve_time": (rec.solve_ms, known & ~np.isnan(rec.solve_ms)),
     }
     # the styles, one Arrow array each for every kind: with the TCAV, and without
     names = [v if v.endswith(role) else f"{v} ({role})" for _, role, v in chdvs]
@@ -927,7 +955,8 @@ def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded) -> None:
         for with_tcav in (True, False)
     }
     widths = pa.array(np.full(rec.frames, 1.5, dtype=np.float32))
-    for kind, (v, applies) in values.items():
+    for kind in kinds:
+        v, applies = values[kind]
         with_tcav = SERIES[kind][1]
         col = inst + 1 if with_tcav else inst
         sel = applies & (col >= 0)

@@ -18,12 +18,13 @@ from typer.testing import CliRunner
 
 from cavlc.cli import app
 from cavlc.config import Scenario
-from cavlc.core.loop import RunResult, run_scenario
+from cavlc.core.loop import RunResult, StepRecord, run_scenario
 from cavlc.recording import (
     NO_VALUE,
     PLOTS,
     RELATIVE,
     SERIES,
+    TIMING_SERIES,
     WORLD,
     Recorder,
     RecordingError,
@@ -57,12 +58,26 @@ def verify(path: Path) -> None:
     assert out.returncode == 0, out.stderr
 
 
-def record(scenario: Scenario, path: Path) -> RunResult:
-    recorder = Recorder(scenario, path)
+def record(scenario: Scenario, path: Path, *, timings: bool = False) -> RunResult:
+    recorder = Recorder(scenario, path, timings=timings)
     result = run_scenario(scenario, recorder)
     assert recorder.finish(result) == path
     verify(path)
     return result
+
+
+class Keeping:
+    """An observer that keeps the loop's step records and forwards everything to a recorder."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder, self.steps = recorder, list[StepRecord]()
+
+    def on_step(self, record: StepRecord) -> None:
+        self.steps.append(record)
+        self.recorder.on_step(record)
+
+    def on_event(self, event: Any) -> None:
+        self.recorder.on_event(event)
 
 
 def temporal(path: Path, entity: str) -> dict[str, list[Any]]:
@@ -106,6 +121,25 @@ def bilane(tmp_path_factory: pytest.TempPathFactory) -> tuple[Scenario, RunResul
     scenario = load_scenario(BILANE)
     path = tmp_path_factory.mktemp("rec") / "bilane.rrd"
     return scenario, record(scenario, path), path
+
+
+def recorded_with_steps(scenario: Scenario, path: Path, *, timings: bool) -> list[StepRecord]:
+    """Record a run (verified) and return the loop's step records."""
+    keeping = Keeping(Recorder(scenario, path, timings=timings))
+    keeping.recorder.finish(run_scenario(scenario, keeping))
+    verify(path)
+    return keeping.steps
+
+
+def effort_of(steps: list[StepRecord], scenario: Scenario, vehicle: str) -> dict[int, tuple[int, int, float]]:
+    """Per step, the QP effort of one CHDV (by id) from the step records: (QPs, iterations, ms)."""
+    where = {c.id: (j, c.role) for j, lc in enumerate(scenario.lane_changes) for c in lc.chdvs}
+    j, role = where[vehicle]
+    return {
+        r.step: (e.qps, e.iterations, e.solve_time_s * 1e3)
+        for r in steps
+        if r.lane_change == j and (e := r.qp_effort.get(role)) is not None
+    }
 
 
 def test_vehicle_positions_per_step_match_the_trace(bilane: tuple[Scenario, RunResult, Path]) -> None:
@@ -179,6 +213,48 @@ def test_series_match_the_trace_and_the_margin_definitions(bilane: tuple[Scenari
         checked += len(margins)
         assert margins and min(margins) > 0.0
     assert checked >= 4
+
+
+def test_qp_effort_per_chdv_and_step_matches_the_step_records(tmp_path: Path) -> None:
+    """QPs and iterations per step are always recorded (deterministic); solve times only with timings."""
+    scenario = load_scenario(BILANE)
+    path = tmp_path / "effort.rrd"
+    steps = recorded_with_steps(scenario, path, timings=False)
+    entities = set(rrd.RrdReader(path).store().schema().entity_paths())
+    assert f"{PLOTS}/qps" in entities and f"{PLOTS}/iterations" in entities
+    assert not {f"{PLOTS}/{kind}" for kind in TIMING_SERIES} & entities  # a default recording stays deterministic
+    checked = 0
+    for lc in scenario.lane_changes:
+        for c in lc.chdvs:
+            want = effort_of(steps, scenario, c.id)
+            assert want and all(qps >= 1 for qps, _, _ in want.values())
+            for kind, k in (("qps", 0), ("iterations", 1)):
+                got = series(path, kind, c.id)
+                assert got["step"] == sorted(want)
+                assert [v[0] for v in got["Scalars:scalars"]] == [float(want[s][k]) for s in got["step"]]
+                checked += len(got["step"])
+    assert checked > 0
+    assert "TCAV" not in temporal(path, f"{PLOTS}/qps")["SeriesLines:names"][0]  # its planner solves no QP
+
+
+def test_timings_record_the_solve_times_of_the_step_records(tmp_path: Path) -> None:
+    scenario = load_scenario(BILANE)
+    path = tmp_path / "timed.rrd"
+    steps = recorded_with_steps(scenario, path, timings=True)  # verified by rerun rrd verify
+    for lc in scenario.lane_changes:
+        for c in lc.chdvs:
+            want = effort_of(steps, scenario, c.id)
+            got = series(path, "solve_time", c.id)
+            assert got["step"] == sorted(want)
+            ms = np.array([v[0] for v in got["Scalars:scalars"]])
+            assert np.all(np.isfinite(ms)) and np.all(ms > 0.0)
+            np.testing.assert_allclose(ms, [want[s][2] for s in got["step"]], rtol=1e-12)
+    # the rest is as without timings
+    other = tmp_path / "untimed.rrd"
+    recorded_with_steps(scenario, other, timings=False)
+    for kind in ("qps", "iterations", "x"):
+        timed, untimed = temporal(path, f"{PLOTS}/{kind}"), temporal(other, f"{PLOTS}/{kind}")
+        assert timed["step"] == untimed["step"] and timed["Scalars:scalars"] == untimed["Scalars:scalars"]
 
 
 def test_events_are_a_text_log_with_levels(bilane: tuple[Scenario, RunResult, Path]) -> None:
@@ -271,7 +347,7 @@ def test_static_documents_and_entities(bilane: tuple[Scenario, RunResult, Path])
         f"{WORLD}/chdv_predictions",
         RELATIVE,
         f"{RELATIVE}/vehicles",
-        *(f"{PLOTS}/{kind}" for kind in SERIES),
+        *(f"{PLOTS}/{kind}" for kind in SERIES if kind not in TIMING_SERIES),
     ):
         assert e in entities, e
     assert len(reader.blueprints()) == 1  # the embedded blueprint
@@ -423,6 +499,15 @@ def test_run_out_and_json(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> No
     assert not (tmp_path / "recordings").exists()
 
 
+def test_run_timings_records_the_solve_times(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    invoke(tmp_path, monkeypatch, str(SINGLE), "--out", "t.rrd", "--timings")
+    verify(tmp_path / "t.rrd")
+    rows = temporal(tmp_path / "t.rrd", f"{PLOTS}/solve_time")
+    values = np.array([v for row in rows["Scalars:scalars"] for v in row])
+    finite = values[values != NO_VALUE]
+    assert len(finite) > 0 and np.all(np.isfinite(finite)) and np.all(finite > 0.0)
+
+
 def test_run_no_record_writes_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     result = invoke(tmp_path, monkeypatch, str(SINGLE), "--no-record")
     assert list(tmp_path.iterdir()) == []
@@ -456,6 +541,7 @@ def test_run_spawn_without_a_display_still_writes(tmp_path: Path, monkeypatch: p
     [
         (["--no-record", "--out", "x.rrd"], "excludes"),
         (["--no-record", "--spawn"], "excludes"),
+        (["--no-record", "--timings"], "excludes"),
         (["--out", "x.csv"], "ending in .rrd"),
     ],
 )
