@@ -214,7 +214,7 @@ class ResultsDir:
         row groups, same settings, same bytes.
         """
         files = self._part_files()
-        indices = [pq.read_table(f, columns=["index"]).column("index").to_numpy() for f in files]
+        indices = [_read_part(f, ["index"]).column("index").to_numpy() for f in files]
         lengths = np.array([len(i) for i in indices], dtype=np.int64)
         index = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
         order = np.argsort(index, kind="stable")  # rows in part order, then by index; ties keep part order
@@ -233,9 +233,7 @@ class ResultsDir:
                 for g in range(0, len(rows), ROW_GROUP):
                     group_rows, group_parts = rows[g : g + ROW_GROUP], part_of[g : g + ROW_GROUP]
                     needed = [int(p) for p in np.unique(group_parts)]
-                    loaded = {
-                        p: loaded[p] if p in loaded else pq.read_table(files[p], schema=self.schema) for p in needed
-                    }
+                    loaded = {p: loaded[p] if p in loaded else _read_part(files[p], schema=self.schema) for p in needed}
                     base = np.zeros(len(files), dtype=np.int64)  # where each needed part begins in their concatenation
                     base[needed] = np.concatenate([[0], np.cumsum(lengths[needed])[:-1]])
                     chunk = pa.concat_tables([loaded[p] for p in needed])
@@ -246,6 +244,13 @@ class ResultsDir:
             raise
         os.replace(tmp, self.results_file)
         return len(rows)
+
+
+def _read_part(path: Path, columns: list[str] | None = None, schema: pa.Schema | None = None) -> pa.Table:
+    """One part, read on this thread (parts are small: the dataset reader and its thread pools cost
+    more, ~13 MB of peak memory more, than they save); cast to ``schema`` if given."""
+    table = pq.ParquetFile(path).read(columns=columns, use_threads=False)
+    return table if schema is None or table.schema.equals(schema, check_metadata=True) else table.cast(schema)
 
 
 def write_table(path: Path, table: pa.Table) -> None:
