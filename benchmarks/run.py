@@ -19,7 +19,8 @@ run, on the same machine:
   tight tolerances, polished on its active set: PIQP alone was off by up to
   ~1e-3 on these QPs). A backend is marked when it is accurate (deviation
   < 1e-6, every QP the reference solved solved) and fast (median no slower
-  than the native PIQP path, the default). ``--quick``: every 4th QP.
+  than the native PIQP path, the default). ``--quick``: every 4th QP; a
+  backend over 5x slower than the default on the first 50 runs on every 4th.
 - :func:`cvxpy_speedup`: the near-CHDV QP written in cvxpy with Parameters
   (``benchmarks/cvxpy_near.py``) against cavlc's ``to_qp`` + native PIQP on
   the same closed-loop problems, steady state after cvxpy's compile; its
@@ -93,6 +94,8 @@ REFERENCE_OPTIONS: dict[str, Any] = {
 }
 #: Largest deviation of x from the reference still called accurate.
 ACCURATE = 1e-6
+#: A backend over 5x slower than the default path (on the first QPs) is timed on every k-th QP only.
+SLOW_STRIDE = 4
 #: Largest deviation of cvxpy's x (tight PIQP settings) from the exact optimum of cavlc's QP for the two to
 #: count as the same problem [m/s^2, m/s]: PIQP's own precision at those settings is ~3e-5 on these QPs
 #: (the native path's deviation, reported beside it), a different formulation would be off by far more.
@@ -251,19 +254,28 @@ def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
     for name in sorted(qpsolvers.available_solvers):
         backends[f"qpsolvers_{name}"] = lambda qp, name=name: solve_with_qpsolvers(qp, name)
     rows: dict[str, dict[str, float]] = {}
+    warmup_us: dict[str, float] = {}
     for name, solve in backends.items():
         with warnings.catch_warnings():  # qpsolvers warns on every sparse conversion and failed solve
             warnings.simplefilter("ignore")
-            _solve_all(solve, qps[: min(len(qps), 50)])  # warm-up
-            times, results = _solve_all(solve, qps)
+            warm, _ = _solve_all(solve, qps[: min(len(qps), 50)])  # warm-up
+            warmup_us[name] = statistics.median(warm) * 1e6
+            # a backend 5x slower than the default path on the warm-up runs on every 4th QP only
+            stride = SLOW_STRIDE if warmup_us[name] > 5.0 * warmup_us["piqp_native"] else 1
+            times, results = _solve_all(solve, qps[::stride])
         deviation = 0.0
         missed = 0  # solved by the tight reference, not by this backend
-        for ref, r, t in zip(reference, results, tight, strict=True):
+        for ref, r, t in zip(reference[::stride], results, tight[::stride], strict=True):
             if t.x is not None and r.x is None:
                 missed += 1
             if ref is not None and r.x is not None:
                 deviation = max(deviation, float(np.max(np.abs(r.x - ref))))
-        rows[name] = {"median_us": statistics.median(times) * 1e6, "max_deviation": deviation, "missed": float(missed)}
+        rows[name] = {
+            "median_us": statistics.median(times) * 1e6,
+            "max_deviation": deviation,
+            "missed": float(missed),
+            "qps": float(len(results)),
+        }
     base = rows["piqp_native"]["median_us"]
     n_tight = sum(r.x is not None for r in tight)
     n_ref = sum(r is not None for r in reference)
@@ -272,7 +284,10 @@ def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
         f"(eps {REFERENCE_OPTIONS['eps_abs']:g}, duality gap {REFERENCE_OPTIONS['eps_duality_gap_rel']:g}),"
         f" {n_ref} of them polished to the exact optimum (the reference)"
     )
-    print(f"  {'backend':<20} {'median us':>10} {'x native':>9} {'max |x - ref|':>14} {'missed':>7}  accurate+fast")
+    print(
+        f"  {'backend':<20} {'median us':>10} {'x native':>9} {'max |x - ref|':>14} {'missed':>7} {'QPs':>7}"
+        "  accurate+fast"
+    )
     fig: Figures = {"solver_qps": float(len(qps)), "solver_reference_qps": float(n_ref)}
     for name, row in rows.items():
         ratio = row["median_us"] / base
@@ -280,14 +295,18 @@ def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
         mark = "*" if accurate and ratio <= 1.0 else ""
         print(
             f"  {name:<20} {row['median_us']:>10.1f} {ratio:>9.2f} {row['max_deviation']:>14.2e} "
-            f"{int(row['missed']):>7}  {mark}"
+            f"{int(row['missed']):>7} {int(row['qps']):>7}  {mark}"
         )
         row["ratio_to_piqp_native"] = ratio
         fig[f"solver_{name}_median_us"] = row["median_us"]
         fig[f"solver_{name}_ratio_to_piqp_native"] = ratio
         fig[f"solver_{name}_max_deviation"] = row["max_deviation"]
         fig[f"solver_{name}_missed"] = row["missed"]
-    print(f"  * accurate (deviation < {ACCURATE:g}, nothing missed) and no slower than piqp_native")
+        fig[f"solver_{name}_qps"] = row["qps"]
+    print(
+        f"  * accurate (deviation < {ACCURATE:g}, nothing missed) and no slower than piqp_native; backends over 5x"
+        f" piqp_native on the first 50 QPs ran every {SLOW_STRIDE}th QP"
+    )
     return fig, rows
 
 
@@ -619,7 +638,7 @@ def dask_scaling(quick: bool, one_worker_s: float) -> Figures:
 
 #: A sweep run alone in a fresh interpreter by :func:`memory`; prints its own peak RSS as JSON.
 MEMORY_CHILD = """
-import dataclasses, json, resource, sys, time
+import dataclasses, json, sys, time
 from pathlib import Path
 from cavlc.experiments.executors import run_sweep
 from cavlc.experiments.plan import plan_sweep, with_reduced_grid
@@ -635,7 +654,8 @@ t0 = time.perf_counter()
 run = run_sweep(plan, Path(args["out"]), workers=args["workers"])
 print(json.dumps({
     "samples": plan.n_samples, "rows": run.rows, "wall_s": time.perf_counter() - t0,
-    "driver_peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+    # VmHWM, not ru_maxrss: Linux carries ru_maxrss over fork + exec, so it starts at the benchmark's own size
+    "driver_peak_kb": int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM:")).split()[1]),
 }))
 """
 
@@ -664,7 +684,7 @@ def _tree_rss_kb(root: int) -> int:
 
 
 def _measure_sweep_memory(args: dict[str, Any]) -> dict[str, float]:
-    """Run :data:`MEMORY_CHILD`; its driver's peak RSS (its own ``ru_maxrss``) and the process tree's, sampled."""
+    """Run :data:`MEMORY_CHILD`; its driver's peak RSS (its own ``VmHWM``) and the process tree's, sampled."""
     proc = subprocess.Popen(
         [sys.executable, "-c", MEMORY_CHILD, json.dumps(args)], cwd=ROOT, stdout=subprocess.PIPE, text=True
     )
@@ -683,7 +703,7 @@ def _measure_sweep_memory(args: dict[str, Any]) -> dict[str, float]:
 def memory(quick: bool) -> Figures:
     """Peak RSS of a sweep of N samples against one of N/10 (each in a fresh interpreter, 2 worker processes).
 
-    The driver's peak (``ru_maxrss`` of the process that runs ``run_sweep``:
+    The driver's peak (``VmHWM`` of the process that runs ``run_sweep``:
     where results would pile up if they did not stream to disk) gives
     ``memory_ratio_10k_over_1k``; the whole process tree's (driver, fork
     server, workers), sampled every 0.1 s from /proc, is reported beside it.
