@@ -35,7 +35,10 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, overload
+
+import numpy as np
+from numpy.typing import NDArray
 
 from cavlc.experiments.plan import SampleSpec, SweepError, SweepPlan
 from cavlc.experiments.results import ResultsDir, missing
@@ -94,7 +97,7 @@ class SweepRun:
         return pq.read_table(self.out / "results.parquet")
 
 
-Executor = Callable[[SweepPlan, list[list[SampleSpec]]], Iterator[list[Row]]]
+Executor = Callable[[SweepPlan, Sequence[list[SampleSpec]]], Iterator[list[Row]]]
 
 
 def default_workers() -> int:
@@ -110,27 +113,56 @@ def batch_size_for(n: int, workers: int) -> int:
     return max(1, min(64, math.ceil(n / (workers * 10))))
 
 
-def batches_of(specs: Sequence[SampleSpec], size: int) -> list[list[SampleSpec]]:
-    return [list(specs[i : i + size]) for i in range(0, len(specs), size)]
-
-
-def tapered_batches(specs: Sequence[SampleSpec], size: int, workers: int) -> list[list[SampleSpec]]:
-    """Batches of ``size``, shrinking towards the end so that the workers finish together.
+def tapered_sizes(n: int, size: int, workers: int) -> list[int]:
+    """Batch sizes for ``n`` samples: ``size``, shrinking towards the end so that the workers finish together.
 
     Each batch takes at most a ``2 * workers``-th of what remains (and at
     least an eighth of ``size``): full batches while much remains, then
     smaller and smaller ones, so the last batch one worker is still running
     when the others have nothing left is a small one (with equal batches a
-    worker idled for up to a whole batch at the end). Order is kept.
+    worker idled for up to a whole batch at the end).
     """
-    out: list[list[SampleSpec]] = []
+    sizes: list[int] = []
     smallest = max(1, size // 8)
-    i, n = 0, len(specs)
-    while i < n:
-        take = max(smallest, min(size, math.ceil((n - i) / (2 * workers))))
-        out.append(list(specs[i : i + take]))
-        i += take
-    return out
+    left = n
+    while left > 0:
+        take = min(left, max(smallest, min(size, math.ceil(left / (2 * workers)))))
+        sizes.append(take)
+        left -= take
+    return sizes
+
+
+class SpecBatches(Sequence[list[SampleSpec]]):
+    """A sweep's batches, held as sample indices: a batch's specs are made when it is asked for.
+
+    Only 8 bytes per sample stay in the driver for the whole sweep (a list of
+    every :class:`SampleSpec` costs ~0.45 kB per sample).
+    """
+
+    def __init__(self, plan: SweepPlan, indices: NDArray[np.int64], sizes: Sequence[int]) -> None:
+        self.plan = plan
+        self.indices = indices
+        self.ends = np.cumsum(np.asarray(sizes, dtype=np.int64))
+        if len(self.ends) and self.ends[-1] != len(indices):
+            raise ValueError(f"batch sizes add up to {self.ends[-1]}, expected {len(indices)}")
+
+    def __len__(self) -> int:
+        return len(self.ends)
+
+    @overload
+    def __getitem__(self, b: int) -> list[SampleSpec]: ...
+
+    @overload
+    def __getitem__(self, b: slice) -> list[list[SampleSpec]]: ...
+
+    def __getitem__(self, b: int | slice) -> list[SampleSpec] | list[list[SampleSpec]]:
+        if isinstance(b, slice):
+            return [self[i] for i in range(*b.indices(len(self)))]
+        if not -len(self) <= b < len(self):
+            raise IndexError(b)
+        b %= len(self)
+        start = int(self.ends[b - 1]) if b else 0
+        return [self.plan.spec(int(i)) for i in self.indices[start : int(self.ends[b])]]
 
 
 def run_sweep(
@@ -153,13 +185,14 @@ def run_sweep(
     context = _pool_context() if pooled else None  # the fork server starts now, its imports overlap the set-up
     results = ResultsDir(out, plan)
     done = results.open(resume=resume)
-    todo = [plan.spec(i) for i in missing(plan, done)]
+    todo = np.asarray(missing(plan, done), dtype=np.int64)
     skipped = plan.n_samples - len(todo)
-    if batch_size is not None:
-        batches = batches_of(todo, batch_size)
+    size = batch_size or batch_size_for(len(todo), workers)
+    if batch_size is None and pooled:
+        sizes = tapered_sizes(len(todo), size, workers)
     else:
-        size = batch_size_for(len(todo), workers)
-        batches = tapered_batches(todo, size, workers) if pooled else batches_of(todo, size)
+        sizes = [min(size, len(todo) - i) for i in range(0, len(todo), size)]
+    batches = SpecBatches(plan, todo, sizes)
     executor: Executor
     if scheduler is not None:
         executor, name = _dask_executor(scheduler), f"dask {scheduler}"
@@ -192,7 +225,7 @@ def run_sweep(
 # --------------------------------------------------------------------------- executors
 
 
-def _in_process(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
+def _in_process(plan: SweepPlan, batches: Sequence[list[SampleSpec]]) -> Iterator[list[Row]]:
     for batch in batches:
         yield run_batch(plan, batch)
 
@@ -217,13 +250,13 @@ def _pool_context() -> Any:
 
 
 def _pool_executor(workers: int, context: Any) -> Executor:
-    def execute(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
+    def execute(plan: SweepPlan, batches: Sequence[list[SampleSpec]]) -> Iterator[list[Row]]:
         return _pool_run(plan, batches, workers, context)
 
     return execute
 
 
-def _pool_run(plan: SweepPlan, batches: list[list[SampleSpec]], workers: int, context: Any) -> Iterator[list[Row]]:
+def _pool_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], workers: int, context: Any) -> Iterator[list[Row]]:
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -274,13 +307,13 @@ def _stop_pool(pool: Any, *, kill: bool) -> None:
 
 
 def _dask_executor(address: str) -> Executor:
-    def execute(plan: SweepPlan, batches: list[list[SampleSpec]]) -> Iterator[list[Row]]:
+    def execute(plan: SweepPlan, batches: Sequence[list[SampleSpec]]) -> Iterator[list[Row]]:
         return _dask_run(plan, batches, address)
 
     return execute
 
 
-def _dask_run(plan: SweepPlan, batches: list[list[SampleSpec]], address: str) -> Iterator[list[Row]]:
+def _dask_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], address: str) -> Iterator[list[Row]]:
     try:
         import distributed
         from distributed.scheduler import KilledWorker
