@@ -369,6 +369,8 @@ def cvxpy_speedup(quick: bool) -> tuple[Figures, dict[str, Any]]:
     cases = [load_scenario(SCENARIOS / "bilane.yaml")]
     cases += [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, stride)]
     collected = collect_near_problems(cases)
+    if not collected:
+        raise RuntimeError("no near-CHDV problem went through ChdvMpc.to_qp: the loop builds its QPs another way now")
     keep = 600 if quick else 6000  # evenly spread over the sequence: every k-th problem
     items = collected[:: max(1, len(collected) // keep)]
 
