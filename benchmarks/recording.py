@@ -24,9 +24,18 @@ embedded blueprint, recording name, ``disconnect``, rename), no data at all;
 ``(without + floor) / without`` is the best ratio any recording with that
 blueprint could reach.
 
-``--json PATH`` writes ``{"recording_ratio": <worst ratio of the runs>,
-"runs": {name: {...per-run figures...}}, "loadavg_before": [...],
-"loadavg_after": [...]}``.
+It then times the same runs end to end, as users meet them: ``cavlc run
+SCENARIO --out x.rrd`` against ``cavlc run SCENARIO --no-record``, each a
+new process (``python -m cavlc``; the constructed scenarios are written to
+YAML first), alternating, medians of ``--cli-repeats`` (default 5). That
+ratio includes starting Python and importing cavlc, the solvers and, with a
+recording, Rerun (about 0.25-0.5 s) once per process. ``--cli-repeats 0``
+skips it.
+
+``--json PATH`` writes ``{"recording_ratio": <worst in-process ratio of the
+runs>, "recording_ratio_cli": <worst end-to-end ratio>, "runs": {name:
+{...per-run figures..., "recording_ratio_cli": ...}}, "loadavg_before":
+[...], "loadavg_after": [...]}``.
 """
 
 from __future__ import annotations
@@ -35,6 +44,8 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -44,7 +55,7 @@ from typing import Any
 from cavlc.config import LaneChange, Scenario
 from cavlc.core.loop import run_scenario
 from cavlc.recording import APPLICATION_ID, Recorder, blueprint
-from cavlc.scenario import load_scenario
+from cavlc.scenario import load_scenario, to_document
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -154,10 +165,39 @@ def measure(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
     }
 
 
+def cli(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
+    """``cavlc run`` end to end, each run a new process: with a recording (``--out``) against
+    ``--no-record``, alternating; medians of ``repeats`` [s] and their ratio."""
+    import yaml
+
+    path = tmp / f"cli-{scenario.name}.yaml"
+    path.write_text(yaml.safe_dump(to_document(scenario), sort_keys=False, allow_unicode=True))
+    if load_scenario(path) != scenario:
+        raise RuntimeError(f"{scenario.name}: the scenario does not survive its YAML")
+    base = [sys.executable, "-m", "cavlc", "run", str(path)]
+    env = {k: v for k, v in os.environ.items() if k != "RERUN"}  # RERUN=off would disable the recording
+
+    def timed(args: list[str]) -> float:
+        t0 = time.perf_counter()
+        subprocess.run(base + args, check=True, stdout=subprocess.DEVNULL, env=env, cwd=tmp)
+        return time.perf_counter() - t0
+
+    out = tmp / f"cli-{scenario.name}.rrd"
+    timed(["--no-record"])  # warm-up: the page cache, the bytecode
+    timed(["--out", str(out)])
+    without, with_ = [], []
+    for _ in range(repeats):
+        without.append(timed(["--no-record"]))
+        with_.append(timed(["--out", str(out)]))
+    w, r = statistics.median(without), statistics.median(with_)
+    return {"cli_without_s": w, "cli_with_s": r, "recording_ratio_cli": r / w, "cli_repeats": repeats}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("scenarios", nargs="*", type=Path, help="scenario files (default: the benchmark's runs)")
     parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--cli-repeats", type=int, default=5, help="end-to-end runs of cavlc run (0: none)")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the figures as JSON")
     args = parser.parse_args()
     cases = [load_scenario(p) for p in args.scenarios] or [
@@ -182,11 +222,24 @@ def main() -> None:
                 f"(empty recording with the blueprint: best ratio {m['floor_ratio']:.2f}x); "
                 f"file {m['file_kib']:.0f} KiB"
             )
+        if args.cli_repeats > 0:
+            for scenario in cases:
+                m = runs[scenario.name]
+                m.update(cli(scenario, Path(tmp), args.cli_repeats))
+                print(
+                    f"{scenario.name}: cavlc run end to end, without {m['cli_without_s']:.3f} s, with "
+                    f"{m['cli_with_s']:.3f} s (medians of {args.cli_repeats}), ratio {m['recording_ratio_cli']:.2f}x "
+                    f"(+{(m['cli_with_s'] - m['cli_without_s']) * 1e3:.0f} ms)"
+                )
     worst = max(m["ratio"] for m in runs.values())
     load = os.getloadavg()
     print(f"worst ratio {worst:.2f}x (target <= 1.5x); load average {load[0]:.2f} (before: {load_before[0]:.2f})")
+    doc: dict[str, Any] = {"recording_ratio": worst}
+    if args.cli_repeats > 0:
+        doc["recording_ratio_cli"] = max(m["recording_ratio_cli"] for m in runs.values())
+        print(f"worst end-to-end ratio {doc['recording_ratio_cli']:.2f}x (cavlc run, Rerun's import included)")
     if args.json is not None:
-        doc = {"recording_ratio": worst, "runs": runs, "loadavg_before": load_before, "loadavg_after": load}
+        doc.update(runs=runs, loadavg_before=load_before, loadavg_after=load)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
 
 

@@ -62,6 +62,8 @@ RELATIVE = "/road/relative"
 PLOTS = "/plots"
 EVENTS = "/events"
 DOCS = "/docs"
+#: The document of the run: the scenario as loaded, then the versions of what ran it.
+RUN_DOCUMENT = f"{DOCS}/run"
 
 # Colours (RGB) of the road view: the paper's Figure 2 (active green, less active grey), the TCAV orange.
 TCAV_COLOUR = (255, 140, 0)
@@ -323,8 +325,13 @@ class ViewBounds:
 
 
 def blueprint(b: ViewBounds, plots: str = "margins", timings: bool = False) -> rrb.Blueprint:
-    """The viewer layout: the road in the TCAV's frame, the whole road, plots by kind (the tab ``plots``
-    in front, see ``SERIES_GROUPS``; the solve times' plot only with ``timings``), events, documents."""
+    """The viewer layout: the road in the TCAV's frame on top; below it the plots by kind (the tab
+    ``plots`` in front, see ``SERIES_GROUPS``; the solve times' plot only with ``timings``) beside the
+    events and the document of the run (scenario and versions); the time panel on ``sim_time``.
+
+    Every view, container and view property is one chunk of the file's blueprint, about 0.1 ms each
+    (Rerun builds it in Python, then encodes it and lists it in the file's footer): the layout has no
+    piece that does not show something (docs/recording.md, "Cost")."""
     import rerun.blueprint as rrb
 
     w = b.lane_width_m
@@ -336,18 +343,12 @@ def blueprint(b: ViewBounds, plots: str = "margins", timings: bool = False) -> r
         name="Road in the TCAV's frame (x − x_TCAV)",
         visual_bounds=rrb.VisualBounds2D(x_range=(-b.ahead_m, b.ahead_m), y_range=y_range),
     )
-    whole = rrb.Spatial2DView(
-        origin=WORLD,
-        name="Road, whole run",
-        visual_bounds=rrb.VisualBounds2D(x_range=(b.x_min_m, b.x_max_m), y_range=y_range),
-    )
     plots_tabs, side = _plots_and_side(plots, timings)
     return rrb.Blueprint(
         rrb.Vertical(
             follow,
-            whole,
             rrb.Horizontal(plots_tabs, side, column_shares=[3.0, 1.4]),
-            row_shares=[1.25, 0.85, 3.9],
+            row_shares=[1.6, 3.9],
         ),
         rrb.TimePanel(timeline="sim_time", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
@@ -367,30 +368,34 @@ def _plots_and_side(plots: str, timings: bool) -> tuple[rrb.Tabs, rrb.Vertical]:
     import rerun.blueprint as rrb
 
     kinds = series_kinds(timings)
+    # a view's contents, made once (a view given a query string makes this archetype each time it is logged)
+    own = rrb.archetypes.ViewContents(query=["$origin/**"])
     tabs = []
     for group, all_names in SERIES_GROUPS:
         names = [n for n in all_names if n in kinds]
         views = [
             rrb.TimeSeriesView(
                 origin=f"{PLOTS}/{n}",
+                contents=own,
                 name=SERIES[n][0],
+                # one legend per tab: the viewer's default, a legend on every plot at its lower left, hides
+                # where the margins start
                 plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop if i == 0 else None, visible=i == 0),
             )
             for i, n in enumerate(names)
         ]
-        tabs.append(rrb.Grid(*views, grid_columns=len(views) if len(views) < 4 else 2, name=group))
+        tabs.append(rrb.Grid(*views, grid_columns=len(views) if len(views) < 4 else (len(views) + 1) // 2, name=group))
     side = rrb.Vertical(
         rrb.TextLogView(
             origin=EVENTS,
+            contents=own,
             name="Events",
+            # without it, a column of the entity path too, the same on every row
             columns=rrb.TextLogColumns(
                 text_log_columns=[rrb.encodings.TextLogColumn(k) for k in ("LogLevel", "Body")],
             ),
         ),
-        rrb.Tabs(
-            rrb.TextDocumentView(origin=f"{DOCS}/scenario", name="Scenario"),
-            rrb.TextDocumentView(origin=f"{DOCS}/versions", name="Versions"),
-        ),
+        rrb.TextDocumentView(origin=RUN_DOCUMENT, contents=own, name="Scenario and versions"),
         row_shares=[1.0, 1.0],
     )
     return rrb.Tabs(*tabs, active_tab=[g for g, _ in SERIES_GROUPS].index(plots)), side
@@ -636,13 +641,16 @@ class _Batch:
         else:
             offsets = _offsets(counts)
         column = pa.ListArray.from_arrays(offsets, array)
-        meta = {b"rerun:entity_path": entity.encode(), **c.metadata}
-        self.fields.append(pa.field(f"{entity}:{descriptor.component}", column.type, metadata=meta))
+        self.fields.append(_field(entity, c, column.type))
         self.arrays.append(column)
 
     def constant(self, entity: str, descriptor: Any, value: Any) -> None:
         """One value of ``descriptor`` at every row (a style: Rerun applies it to every instance)."""
-        self.add(entity, descriptor, [value] * self.rows)
+        self.add(
+            entity,
+            descriptor,
+            np.full(self.rows, value) if isinstance(value, (bool, int, float)) else [value] * self.rows,
+        )
 
     def send(self, stream: Any) -> None:
         import pyarrow as pa
@@ -655,13 +663,18 @@ class _Batch:
 
 
 def _repeat(strings: list[str], times: int) -> Any:
-    """``strings`` over and over, ``times`` times, as one Arrow string array (no Python list of them all)."""
+    """``strings`` over and over, ``times`` times, as one Arrow string array made from its buffers (no
+    Python list of them all, and not ``Array.take``: its first use imports ``pyarrow.compute``, ~30 ms)."""
     import pyarrow as pa
 
-    return pa.array(strings, type=pa.utf8()).take(pa.array(np.tile(np.arange(len(strings)), times)))
+    encoded = [s.encode() for s in strings]
+    offsets = np.zeros(len(encoded) * times + 1, dtype=np.int32)
+    np.cumsum(np.tile(np.array([len(b) for b in encoded], dtype=np.int32), times), out=offsets[1:])
+    data = b"".join(encoded) * times
+    return pa.StringArray.from_buffers(len(offsets) - 1, pa.py_buffer(offsets), pa.py_buffer(data))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # one per component (_component), hashed by identity (_field)
 class _Component:
     """What a column of one component needs: its Arrow type (and how to fill it), its field metadata."""
 
@@ -669,6 +682,15 @@ class _Component:
     kind: str  # strips, points, number, other
     numpy: Any  # numpy dtype of a number
     metadata: dict[bytes, bytes]
+
+
+@functools.cache
+def _field(entity: str, c: _Component, column_type: Any) -> Any:
+    """The Arrow field of a column of ``entity`` (made once per process: the same for every recording)."""
+    import pyarrow as pa
+
+    meta = {b"rerun:entity_path": entity.encode(), **c.metadata}
+    return pa.field(f"{entity}:{c.metadata[b'rerun:component'].decode()}", column_type, metadata=meta)
 
 
 @functools.cache
@@ -711,21 +733,39 @@ def _offsets(counts: Any) -> Any:
 
 # ---- what is logged --------------------------------------------------------------------------------
 def _log_documents(static: _Batch, scenario: Scenario) -> None:
+    """The document of the run (``RUN_DOCUMENT``, Markdown): the scenario as loaded, the versions."""
     import rerun as rr
+
+    static.add(RUN_DOCUMENT, rr.TextDocument.descriptor_text(), [run_document(scenario)])
+    static.add(RUN_DOCUMENT, rr.TextDocument.descriptor_media_type(), [rr.MediaType.MARKDOWN.value])
+
+
+def run_document(scenario: Scenario) -> str:
+    """The text of ``RUN_DOCUMENT``: the scenario as loaded (YAML, SI units), then a table of versions."""
+    table = "\n".join(f"| {k} | {v} |" for k, v in versions().items())
+    try:
+        text = _cached_yaml(scenario)
+    except TypeError:  # a scenario that cannot be hashed (none of cavlc's): not cached
+        text = _scenario_yaml(scenario)
+    return (
+        f"**Scenario `{scenario.name}`**, as loaded (SI units):\n\n```yaml\n{text}```\n\n"
+        f"**Versions**:\n\n| package | version |\n| --- | --- |\n{table}\n"
+    )
+
+
+def _scenario_yaml(scenario: Scenario) -> str:
+    """The scenario as YAML (``cavlc.scenario.to_document``)."""
     import yaml
 
     from cavlc.scenario import to_document
 
     dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml when there, ten times faster
-    text = yaml.dump(to_document(scenario), Dumper=dumper, sort_keys=False, allow_unicode=True)
-    table = "\n".join(f"| {k} | {v} |" for k, v in versions().items())
-    docs = {
-        f"{DOCS}/scenario": f"```yaml\n{text}```\n",
-        f"{DOCS}/versions": f"| package | version |\n| --- | --- |\n{table}\n",
-    }
-    for entity, body in docs.items():
-        static.add(entity, rr.TextDocument.descriptor_text(), [body])
-        static.add(entity, rr.TextDocument.descriptor_media_type(), [rr.MediaType.MARKDOWN.value])
+    return yaml.dump(to_document(scenario), Dumper=dumper, sort_keys=False, allow_unicode=True)
+
+
+#: ``_scenario_yaml`` once per scenario value in a process (about 0.4 ms; only repeated recordings
+#: of one scenario gain from it, as in the benchmark, not ``cavlc run``'s one recording per process).
+_cached_yaml = functools.lru_cache(maxsize=16)(_scenario_yaml)
 
 
 def _log_road(static: _Batch, b: ViewBounds) -> None:
@@ -775,7 +815,9 @@ def _log_road_views(steps: _Batch, static: _Batch, scenario: Scenario, rec: Reco
     import rerun as rr
 
     _log_road(static, b)
-    _log_scene(steps, WORLD, scenario, rec)
+    colour = _colours(scenario)
+    row_colours = _packed([colour.get(v, INACTIVE_COLOUR) for v in rec.vehicle])
+    _log_scene(steps, WORLD, scenario, rec, row_colours)
     translation = np.column_stack([rec.tcav_x, np.zeros(rec.frames), np.zeros(rec.frames)])
     steps.add(RELATIVE, rr.Transform3D.descriptor_translation(), translation)
     # the lane labels, in that frame at its left; on the same entity (one chunk, not a static one more)
@@ -786,17 +828,16 @@ def _log_road_views(steps: _Batch, static: _Batch, scenario: Scenario, rec: Reco
     steps.constant(RELATIVE, dots.descriptor_radii(), 0.01)
     steps.add(RELATIVE, dots.descriptor_colors(), _packed([CENTRE_COLOUR] * rec.frames))
     steps.constant(RELATIVE, dots.descriptor_draw_order(), 2.0)
-    _log_vehicles(steps, RELATIVE, scenario, rec, rec.tcav_x)
+    _log_vehicles(steps, RELATIVE, scenario, rec, rec.tcav_x, row_colours)
 
 
-def _log_scene(steps: _Batch, root: str, scenario: Scenario, rec: Recorded) -> None:
+def _log_scene(steps: _Batch, root: str, scenario: Scenario, rec: Recorded, row_colours: Any) -> None:
     """Per step under ``root``: boxes, buffer circles, the TCAV's plan, the CHDVs' predictions, and
-    the predicted points. Styles (draw order, radii, ...) are one value per row: no static chunk of
-    their own per entity."""
+    the predicted points (``row_colours``: each row's vehicle colour, packed). Styles (draw order,
+    radii, ...) are one value per row: no static chunk of their own per entity."""
     import rerun as rr
 
     colour = _colours(scenario)
-    row_colours = _packed([colour.get(v, INACTIVE_COLOUR) for v in rec.vehicle])
     centres = np.column_stack([rec.x, -rec.y])
     R = scenario.vehicle.buffer_radius_m
     _log_vehicles(steps, root, scenario, rec, None, row_colours)
@@ -841,7 +882,7 @@ def _log_scene(steps: _Batch, root: str, scenario: Scenario, rec: Recorded) -> N
 
 
 def _log_vehicles(
-    steps: _Batch, root: str, scenario: Scenario, rec: Recorded, offset_m: FloatArray | None, colours: Any = None
+    steps: _Batch, root: str, scenario: Scenario, rec: Recorded, offset_m: FloatArray | None, colours: Any
 ) -> None:
     """The vehicles' boxes, labelled with their ids (``<root>/vehicles``), x less ``offset_m`` of the frame.
 
@@ -849,9 +890,6 @@ def _log_vehicles(
     0.41) draws the labels of entities it shows through a transform at the wrong place."""
     import rerun as rr
 
-    if colours is None:
-        colour = _colours(scenario)
-        colours = _packed([colour.get(v, INACTIVE_COLOUR) for v in rec.vehicle])
     x = rec.x if offset_m is None else rec.x - offset_m[rec.frame]
     half = (scenario.vehicle.length_m / 2.0, scenario.vehicle.width_m / 2.0)
     boxes, entity = rr.Boxes2D, f"{root}/vehicles"

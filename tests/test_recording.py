@@ -23,7 +23,9 @@ from cavlc.recording import (
     NO_VALUE,
     PLOTS,
     RELATIVE,
+    RUN_DOCUMENT,
     SERIES,
+    SERIES_GROUPS,
     TIMING_SERIES,
     WORLD,
     Recorder,
@@ -101,6 +103,28 @@ def series(path: Path, kind: str, vehicle: str) -> dict[str, list[Any]]:
     j = next(i for i, n in enumerate(names) if n == vehicle or n.startswith(f"{vehicle} ("))
     keep = [k for k, v in enumerate(rows["Scalars:scalars"]) if v[j] != NO_VALUE]
     return {"step": [rows["step"][k] for k in keep], "Scalars:scalars": [[rows["Scalars:scalars"][k][j]] for k in keep]}
+
+
+def blueprint_parts(path: Path) -> dict[str, dict[str, Any]]:
+    """The embedded blueprint's parts: blueprint entity path -> its components (first row each)."""
+    reader = rrd.RrdReader(path)
+    (store,) = reader.blueprints()
+    parts: dict[str, dict[str, Any]] = {}
+    for chunk in reader.stream(store=store).to_chunks():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:  # components (not the row ids, the blueprint and log_time timelines)
+                parts.setdefault(chunk.entity_path, {})[name] = batch.column(name).to_pylist()[0]
+    return parts
+
+
+def blueprint_views(path: Path) -> dict[str, str]:
+    """The embedded blueprint's views: origin -> view class."""
+    return {
+        c["ViewBlueprint:space_origin"][0]: c["ViewBlueprint:class_identifier"][0]
+        for c in blueprint_parts(path).values()
+        if "ViewBlueprint:space_origin" in c
+    }
 
 
 def expected_rows(result: RunResult) -> dict[int, list[tuple[str, float, float]]]:
@@ -249,6 +273,7 @@ def test_timings_record_the_solve_times_of_the_step_records(tmp_path: Path) -> N
             ms = np.array([v[0] for v in got["Scalars:scalars"]])
             assert np.all(np.isfinite(ms)) and np.all(ms > 0.0)
             np.testing.assert_allclose(ms, [want[s][2] for s in got["step"]], rtol=1e-12)
+    assert blueprint_views(path)[f"{PLOTS}/solve_time"] == "TimeSeries"  # in the solver tab
     # the rest is as without timings
     other = tmp_path / "untimed.rrd"
     recorded_with_steps(scenario, other, timings=False)
@@ -337,8 +362,7 @@ def test_static_documents_and_entities(bilane: tuple[Scenario, RunResult, Path])
     reader = rrd.RrdReader(path)
     entities = set(reader.store().schema().entity_paths())
     for e in (
-        "/docs/scenario",
-        "/docs/versions",
+        RUN_DOCUMENT,  # the scenario and the versions
         "/events",
         f"{WORLD}/markings",
         f"{WORLD}/vehicles",
@@ -358,6 +382,38 @@ def test_static_documents_and_entities(bilane: tuple[Scenario, RunResult, Path])
         assert f"| {package} |" in text
     (rec,) = reader.recordings()
     assert rec.application_id == "cavlc" and len(rec.recording_id) == 36  # a uuid4
+
+
+def test_the_blueprint_shows_the_road_every_series_the_events_and_the_document(
+    bilane: tuple[Scenario, RunResult, Path],
+) -> None:
+    _, _, path = bilane
+    views = blueprint_views(path)
+    assert views.pop(RELATIVE) == "2D"  # the road, in the TCAV's frame
+    assert views.pop("/events") == "TextLog"
+    assert views.pop(RUN_DOCUMENT) == "TextDocument"
+    assert views == {f"{PLOTS}/{kind}": "TimeSeries" for kind in SERIES if kind not in TIMING_SERIES}
+    parts = blueprint_parts(path)
+    assert parts["/time_panel"]["TimePanelBlueprint:timeline"] == ["sim_time"]
+    # the plots in tabs, one grid of plots per group of SERIES_GROUPS
+    import rerun.blueprint as rrb
+
+    path_of = {  # origin -> the view's blueprint path, as containers name their contents
+        c["ViewBlueprint:space_origin"][0]: e.removeprefix("/")
+        for e, c in parts.items()
+        if "ViewBlueprint:space_origin" in c
+    }
+    kind_of = {e: c["ContainerBlueprint:container_kind"][0] for e, c in parts.items() if e.startswith("/container/")}
+    grids = {
+        tuple(parts[e]["ContainerBlueprint:contents"])
+        for e, k in kind_of.items()
+        if k == rrb.components.ContainerKind.Grid.value
+    }
+    assert grids == {
+        tuple(path_of[f"{PLOTS}/{k}"] for k in kinds if k not in TIMING_SERIES) for _, kinds in SERIES_GROUPS
+    }
+    tabs = [e for e, k in kind_of.items() if k == rrb.components.ContainerKind.Tabs.value]
+    assert len(tabs) == 1 and len(parts[tabs[0]]["ContainerBlueprint:contents"]) == len(SERIES_GROUPS)
 
 
 def test_two_runs_give_equal_recordings_with_their_own_ids(tmp_path: Path) -> None:
