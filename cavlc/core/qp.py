@@ -336,12 +336,15 @@ class QPSolver:
         native: bool = True,
         tolerance: float = DEFAULT_TOLERANCE,
     ) -> None:
-        if backend not in _qpsolvers_backends():
-            raise ValueError(f"QP backend {backend!r} is not installed; installed: {sorted(_qpsolvers_backends())}")
         self.backend = backend
         self.options = dict(options or {})
         self.tolerance = tolerance
-        self._native = NativePiqp(self.options, tolerance) if (native and backend == "piqp") else None
+        self._native: NativePiqp | None = None
+        if native and backend == "piqp":
+            # qpsolvers is not imported on this path: it imports every installed backend (~0.25 s)
+            self._native = NativePiqp(self.options, tolerance)
+        elif backend not in _qpsolvers_backends():
+            raise ValueError(f"QP backend {backend!r} is not installed; installed: {sorted(_qpsolvers_backends())}")
 
     def solve(self, qp: QP) -> QPResult:
         if self._native is not None:
