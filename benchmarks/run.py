@@ -13,6 +13,9 @@ run, on the same machine:
   (``info.solve_time``, reported with ``compute_timings``; also against
   ``info.run_time``, which adds set-up/update, and against the Python wall
   time of :meth:`NativePiqp.solve`). Target <= 1.5 (reported, not asserted).
+- :func:`overhead_floor`: the QPs of those runs replayed through bare PIQP
+  calls (``overhead_floor_ratio``: what any Python caller solving one QP at a
+  time pays) and through :meth:`NativePiqp.solve` (``overhead_wrapper_ratio``).
 - :func:`solvers`: the QPs of those runs, collected once, solved by the
   native PIQP path and every installed qpsolvers backend: median time per
   solve, and the largest deviation of ``x`` from a reference (native PIQP,
@@ -40,8 +43,10 @@ run, on the same machine:
   ratios to ``Np = 10``) and time per lane change against the number of
   lane changes in a sequence (1, 2, 4, 6; ratios to 1).
 - :func:`recording_ratio`: ``benchmarks/recording.py``'s runs, worst ratio.
-- :func:`fig7_full_seconds`: the full fig7 sweep; with ``--quick``
-  extrapolated from every k-th sample of its plan run in process.
+- :func:`fig7_full_seconds`: the full fig7 sweep, with the default solver and
+  with the fastest accurate backend (daqp); with ``--quick`` extrapolated
+  from every k-th sample of its plan run in process (and divided by
+  ``worker_scaling_2`` for the default 2 workers).
 
 ``--json PATH`` writes every figure by name (flat ``{name: number}`` under
 ``"figures"``, the details under ``"details"``, with each section's wall
@@ -188,6 +193,66 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
         f"{fig['overhead_ratio_vs_native_solve_wall']:.1f}x)"
     )
     return fig, qps
+
+
+def overhead_floor(qps: list[QP], loop_us_per_qp: float) -> Figures:
+    """Where the loop's time per QP goes: the same QPs replayed, in order, through bare PIQP and cavlc's wrapper.
+
+    - ``overhead_floor_ratio``: a plain Python loop that only calls
+      ``DenseSolver.update`` + ``solve`` (``setup`` at a new structure) and
+      copies ``x``, over PIQP's own ``solve_time`` for the same calls: what
+      any Python caller of PIQP, one QP at a time, pays at least.
+    - ``overhead_wrapper_ratio``: :meth:`NativePiqp.solve` over the same
+      (checks, status, residual), over PIQP's ``solve_time``.
+
+    The rest of ``overhead_ratio`` is building the problems and the QPs,
+    the planner and the loop's bookkeeping.
+    """
+    import piqp
+
+    def bare() -> tuple[float, float]:
+        solvers: dict[Any, Any] = {}
+        solve_s = 0.0
+        t0 = time.perf_counter()
+        for qp in qps:
+            key = (qp.structure_key, qp.n, qp.m)
+            d = solvers.get(key)
+            if d is None or qp.structure_key is None:
+                d = piqp.DenseSolver()
+                d.settings.compute_timings = True
+                G = None if qp.G is None else np.asfortranarray(qp.G)
+                d.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+                solvers[key] = d
+            else:
+                d.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+            d.solve()
+            np.array(d.result.x, copy=True)
+            solve_s += d.result.info.solve_time
+        return time.perf_counter() - t0, solve_s
+
+    def wrapped() -> tuple[float, float]:
+        timed = TimedPiqp({})
+        t0 = time.perf_counter()
+        for qp in qps:
+            timed.solve(qp)
+        return time.perf_counter() - t0, timed.piqp_solve_s
+
+    bare()  # warm-up
+    floor = min((w / sv for w, sv in (bare(), bare(), bare())), default=math.nan)
+    wrapper = min((w / sv for w, sv in (wrapped(), wrapped(), wrapped())), default=math.nan)
+    w, sv = bare()
+    fig = {
+        "overhead_floor_ratio": floor,
+        "overhead_wrapper_ratio": wrapper,
+        "overhead_floor_us_per_qp": w / len(qps) * 1e6,
+        "overhead_floor_piqp_solve_us_per_qp": sv / len(qps) * 1e6,
+    }
+    print(
+        f"overhead floor: the same {len(qps)} QPs replayed through bare PIQP calls {floor:.2f}x PIQP's solve_time "
+        f"(best of 3), through NativePiqp.solve {wrapper:.2f}x; the loop {loop_us_per_qp:.0f} us per QP against "
+        f"{fig['overhead_floor_us_per_qp']:.0f} us for the bare calls"
+    )
+    return fig
 
 
 def _solve_all(solve: Any, qps: list[QP]) -> tuple[list[float], list[QPResult]]:
@@ -892,30 +957,72 @@ def recording_ratio(repeats: int) -> tuple[Figures, dict[str, Any]]:
     return fig, runs
 
 
+#: The fastest backend the solvers benchmark marked accurate (docs/performance.md); timed on the full fig7 sweep too.
+FASTEST_ACCURATE = "daqp"
+
+
+def _fig7_plan(backend: str | None = None) -> SweepPlan:
+    base = load_scenario(SCENARIOS / "fig7_feasibility.yaml")
+    if backend is not None:
+        base = dataclasses.replace(base, solver=dataclasses.replace(base.solver, backend=backend, options=()))
+    return plan_sweep(base)
+
+
+def _feasible_share(rows: list[Any]) -> float:
+    return sum(bool(r["feasible_within_wait"]) for r in rows) / max(len(rows), 1)
+
+
 def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
-    """The full fig7 sweep: measured (default workers), or with ``--quick`` extrapolated from every k-th sample."""
-    plan: SweepPlan = plan_sweep(load_scenario(SCENARIOS / "fig7_feasibility.yaml"))
+    """The full fig7 sweep with the default solver and with :data:`FASTEST_ACCURATE`.
+
+    Full mode: both measured with the default workers. ``--quick``: every
+    48th sample run in process with each backend; the 1-core time
+    extrapolated to the whole plan, and divided by ``worker_scaling_2`` for
+    the default 2 workers (``fig7_full_seconds``).
+    """
+    plan = _fig7_plan()
     fig: Figures = {"fig7_samples": float(plan.n_samples)}
-    if quick:
-        stride = 48
-        specs = [plan.spec(i) for i in range(0, plan.n_samples, stride)]
-        t0 = time.perf_counter()
-        run_batch(plan, specs)
-        part = time.perf_counter() - t0
-        one = part * plan.n_samples / len(specs)
-        fig["fig7_full_seconds"] = one
-        fig["fig7_full_measured_samples"] = float(len(specs))
-        text = f"extrapolated from {len(specs)} samples (every {stride}th) in process: {one:.0f} s on 1 core"
-        if scaling_2 is not None:
-            fig["fig7_full_seconds_2_workers"] = one / scaling_2
-            text += f", {one / scaling_2:.0f} s on 2 workers (by worker_scaling_2)"
-    else:
-        stop_fork_server()  # as a fresh ``cavlc sweep`` would start
-        with tempfile.TemporaryDirectory() as tmp:
-            run = run_sweep(plan, Path(tmp) / "fig7")
-        fig["fig7_full_seconds"] = run.wall_time_s
-        text = f"measured, {run.executor}: {run.wall_time_s:.0f} s"
-    print(f"fig7 full sweep ({plan.n_samples} samples): {text}")
+    texts = []
+    import qpsolvers
+
+    backends: list[str | None] = [None]
+    if FASTEST_ACCURATE in qpsolvers.available_solvers:
+        backends.append(FASTEST_ACCURATE)
+    shares: dict[str, float] = {}
+    for backend in backends:
+        name = "" if backend is None else f"_{backend}"
+        bplan = _fig7_plan(backend)
+        if quick:
+            stride = 48
+            specs = [bplan.spec(i) for i in range(0, bplan.n_samples, stride)]
+            t0 = time.perf_counter()
+            rows = run_batch(bplan, specs)
+            one = (time.perf_counter() - t0) * bplan.n_samples / len(specs)
+            fig[f"fig7_full_seconds{name}_1_core"] = one
+            fig["fig7_full_measured_samples"] = float(len(specs))
+            total = one / scaling_2 if scaling_2 else one
+            shares[backend or "piqp"] = _feasible_share(rows)
+            how = f"extrapolated from {len(specs)} samples (every {stride}th): {one:.0f} s on 1 core"
+            if scaling_2:
+                how += f", {total:.0f} s on 2 workers (by worker_scaling_2)"
+        else:
+            stop_fork_server()  # as a fresh ``cavlc sweep`` would start
+            with tempfile.TemporaryDirectory() as tmp:
+                run = run_sweep(bplan, Path(tmp) / "fig7")
+            total = run.wall_time_s
+            shares[backend or "piqp"] = float(np.mean(run.results.column("feasible_within_wait").to_numpy()))
+            how = f"measured, {run.executor}: {total:.0f} s"
+        fig[f"fig7_full_seconds{name}"] = total
+        texts.append(f"{backend or 'piqp (default)'}: {how}")
+    for b, share in shares.items():
+        fig[f"fig7_feasible_share_{b}"] = share
+    print(
+        f"fig7 full sweep ({plan.n_samples} samples): "
+        + "; ".join(texts)
+        + " (feasible shares: "
+        + ", ".join(f"{b} {v:.3f}" for b, v in shares.items())
+        + ")"
+    )
     return fig
 
 
@@ -953,6 +1060,7 @@ def main() -> None:
         t = time.perf_counter()
         fig, qps = overhead_ratio(closed_loop_cases(args.quick))
         figures.update(fig)
+        figures.update(overhead_floor(qps, fig["overhead_loop_us_per_qp"]))
         section("overhead", t)
         if "solvers" in only:
             t = time.perf_counter()
