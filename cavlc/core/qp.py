@@ -186,17 +186,20 @@ def _checked(
 
 
 def _piqp_status(status: Any) -> QPStatus:
+    return _piqp_statuses().get(status, QPStatus.ERROR)
+
+
+@functools.cache
+def _piqp_statuses() -> dict[Any, QPStatus]:
     import piqp
 
-    if status == piqp.PIQP_SOLVED:
-        return QPStatus.SOLVED
-    if status in (piqp.PIQP_PRIMAL_INFEASIBLE, piqp.PIQP_DUAL_INFEASIBLE):
-        return QPStatus.INFEASIBLE
-    if status == piqp.PIQP_MAX_ITER_REACHED:
-        return QPStatus.MAX_ITER
-    if status == piqp.PIQP_NUMERICS:
-        return QPStatus.NUMERICAL
-    return QPStatus.ERROR
+    return {
+        piqp.PIQP_SOLVED: QPStatus.SOLVED,
+        piqp.PIQP_PRIMAL_INFEASIBLE: QPStatus.INFEASIBLE,
+        piqp.PIQP_DUAL_INFEASIBLE: QPStatus.INFEASIBLE,
+        piqp.PIQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
+        piqp.PIQP_NUMERICS: QPStatus.NUMERICAL,
+    }
 
 
 def _writable(a: FloatArray | None) -> FloatArray | None:
@@ -266,7 +269,7 @@ class NativePiqp:
         unknown = sorted(k for k in self.options if k not in _piqp_setting_names())
         if unknown:
             raise ValueError(f"unknown piqp settings {unknown}; expected names of piqp.DenseSolver().settings")
-        self._solvers: dict[Hashable, tuple[Any, tuple[int, int]]] = {}
+        self._solvers: dict[Hashable, _Cached] = {}
         self._current: Any = None
 
     def _new_solver(self) -> Any:
@@ -276,43 +279,73 @@ class NativePiqp:
         return solver
 
     def solve(self, qp: QP) -> QPResult:
-        cached = self._solvers.get(qp.structure_key) if qp.structure_key is not None else None
-        if cached is None or not _vectors_ok(qp, *cached[1]):
-            problem_error = validate(qp, matrices=cached is None)
+        key = qp.structure_key
+        cached = self._solvers.get(key) if key is not None else None
+        n, m = qp.n, qp.m
+        known = cached is not None and cached.shape == (n, m)
+        if not (known and _vectors_ok(qp, n, m)):
+            problem_error = validate(qp, matrices=not known)
             if problem_error is not None:
                 return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
-        if _bounds_conflict(qp, self.tolerance):
+        # the bounds of the last update, if these are the same read-only arrays (the MPC shares them
+        # per structure): already checked, and already in the solver
+        same_bounds = known and cached is not None and cached.has_bounds(qp.lb, qp.ub)
+        if not same_bounds and _bounds_conflict(qp, self.tolerance):
             return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
         t0 = time.perf_counter()
         try:
-            status = self._setup_or_update_and_solve(qp)
-            result = self._current.result
+            if known and cached is not None:
+                solver = cached.solver
+                # keyword arguments only (piqp 0.7); shapes checked above since update() only prints errors
+                if same_bounds:
+                    solver.update(c=qp.q, h_u=qp.h)
+                else:
+                    solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+                    cached.keep_bounds(qp.lb, qp.ub)
+            else:
+                solver = self._setup(qp)
+            self._current = solver
+            status = solver.solve()
+            result = solver.result
             x = np.array(result.x, dtype=np.float64, copy=True)  # result.x is overwritten by the next solve
             iterations = int(result.info.iter)
         except Exception as exc:
-            if qp.structure_key is not None:
-                self._solvers.pop(qp.structure_key, None)
+            if key is not None:
+                self._solvers.pop(key, None)
             return QPResult(
                 None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}"
             )
         return _checked(qp, x, _piqp_status(status), iterations, time.perf_counter() - t0, self.tolerance)
 
-    def _setup_or_update_and_solve(self, qp: QP) -> Any:
-        n, m = qp.n, qp.m
-        key = qp.structure_key
-        cached = self._solvers.get(key) if key is not None else None
-        if cached is not None and cached[1] == (n, m):
-            solver = cached[0]
-            # keyword arguments only (piqp 0.7); shapes checked above since update() only prints errors
-            solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
-        else:
-            solver = self._new_solver()
-            G = None if qp.G is None else np.asfortranarray(qp.G)
-            solver.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
-            if key is not None:
-                self._solvers[key] = (solver, (n, m))
-        self._current = solver
-        return solver.solve()
+    def _setup(self, qp: QP) -> Any:
+        solver = self._new_solver()
+        G = None if qp.G is None else np.asfortranarray(qp.G)
+        solver.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+        if qp.structure_key is not None:
+            entry = _Cached(solver, (qp.n, qp.m))
+            entry.keep_bounds(qp.lb, qp.ub)
+            self._solvers[qp.structure_key] = entry
+        return solver
+
+
+class _Cached:
+    """A set-up ``DenseSolver`` of one structure, and the read-only bound arrays it holds (if so)."""
+
+    __slots__ = ("lb", "shape", "solver", "ub")
+
+    def __init__(self, solver: Any, shape: tuple[int, int]) -> None:
+        self.solver = solver
+        self.shape = shape
+        self.lb: FloatArray | None = None
+        self.ub: FloatArray | None = None
+
+    def keep_bounds(self, lb: FloatArray | None, ub: FloatArray | None) -> None:
+        """Remember ``lb``/``ub`` only if neither can change (read-only arrays): identity then means equality."""
+        frozen = all(b is not None and not b.flags.writeable for b in (lb, ub))
+        self.lb, self.ub = (lb, ub) if frozen else (None, None)
+
+    def has_bounds(self, lb: FloatArray | None, ub: FloatArray | None) -> bool:
+        return self.lb is not None and lb is self.lb and ub is self.ub
 
 
 class SolvesQP(Protocol):

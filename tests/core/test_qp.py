@@ -123,3 +123,36 @@ def test_unknown_backend_and_option_are_rejected_up_front() -> None:
         QPSolver("no-such-solver")
     with pytest.raises(ValueError, match="unknown piqp settings"):
         NativePiqp({"eps_absolute": 1e-9})
+
+
+def _box_qp(lb: np.ndarray, ub: np.ndarray) -> QP:
+    """min 1/2 |z|^2 - 10 (z1 + z2) in a box: the optimum is the box's upper corner, or its nearest point."""
+    G = np.array([[1.0, 1.0]])
+    return QP(np.eye(2), np.array([-10.0, -10.0]), G, np.array([100.0]), lb, ub, structure_key="box")
+
+
+def _frozen(*v: float) -> np.ndarray:
+    a = np.array(v)
+    a.flags.writeable = False
+    return a
+
+
+def test_native_path_never_solves_with_stale_bounds() -> None:
+    """Shared read-only bounds are passed once per solver; any other bounds reach PIQP every time."""
+    solver = NativePiqp()
+    lo1, hi1 = _frozen(-1.0, -1.0), _frozen(1.0, 2.0)
+    for _ in range(2):  # the second solve reuses the bounds already in the solver
+        x = solver.solve(_box_qp(lo1, hi1)).x
+        assert x is not None and np.allclose(x, [1.0, 2.0], atol=1e-6)
+    x = solver.solve(_box_qp(_frozen(-1.0, -1.0), _frozen(3.0, 0.5))).x  # other read-only arrays
+    assert x is not None and np.allclose(x, [3.0, 0.5], atol=1e-6)
+    lo, hi = np.array([-1.0, -1.0]), np.array([4.0, 4.0])  # writable: may change in place between solves
+    x = solver.solve(_box_qp(lo, hi)).x
+    assert x is not None and np.allclose(x, [4.0, 4.0], atol=1e-6)
+    hi[:] = [0.25, 0.75]
+    x = solver.solve(_box_qp(lo, hi)).x
+    assert x is not None and np.allclose(x, [0.25, 0.75], atol=1e-6)
+    x = solver.solve(_box_qp(lo1, hi1)).x  # back to the first arrays
+    assert x is not None and np.allclose(x, [1.0, 2.0], atol=1e-6)
+    conflict = solver.solve(_box_qp(_frozen(0.0, 2.0), _frozen(1.0, 1.0)))
+    assert conflict.status is QPStatus.INFEASIBLE and conflict.x is None
