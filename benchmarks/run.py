@@ -1009,8 +1009,9 @@ def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
             stop_fork_server()  # as a fresh ``cavlc sweep`` would start
             with tempfile.TemporaryDirectory() as tmp:
                 run = run_sweep(bplan, Path(tmp) / "fig7")
+                # read while the directory exists (SweepRun.results reads the file when asked)
+                shares[backend or "piqp"] = float(np.mean(run.results.column("feasible_within_wait").to_numpy()))
             total = run.wall_time_s
-            shares[backend or "piqp"] = float(np.mean(run.results.column("feasible_within_wait").to_numpy()))
             how = f"measured, {run.executor}: {total:.0f} s"
         fig[f"fig7_full_seconds{name}"] = total
         texts.append(f"{backend or 'piqp (default)'}: {how}")
