@@ -27,6 +27,7 @@ import enum
 import functools
 import math
 import time
+import warnings
 from collections.abc import Hashable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -224,10 +225,15 @@ def solve_with_qpsolvers(
         G, h, lb, ub = (_writable(a) for a in (qp.G, qp.h, qp.lb, qp.ub))
         P = qp.P if qp.P.flags.writeable else qp.P.copy()
         problem = qpsolvers.Problem(P, qp.q.copy(), G, h, None, None, lb, ub)
-        sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
+        # a backend's warnings (a failed solve, a dense matrix converted to sparse) are not let out:
+        # what they say becomes the result's status and message
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
     except Exception as exc:  # a backend failure is a status, never an exception
         return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}")
     elapsed = time.perf_counter() - t0
+    said = "; ".join(dict.fromkeys(str(w.message) for w in caught if "scipy.sparse" not in str(w.message)))
     iterations: int | None = None
     status = QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE
     info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
@@ -235,7 +241,7 @@ def solve_with_qpsolvers(
         status = _piqp_status(info.status)
         iterations = int(getattr(info, "iter", 0))
     x = None if sol.x is None else np.array(sol.x, dtype=np.float64)
-    return _checked(qp, x, status, iterations, elapsed, tolerance)
+    return _checked(qp, x, status, iterations, elapsed, tolerance, said)
 
 
 @functools.cache

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import qpsolvers
@@ -108,6 +110,17 @@ def test_infeasible_is_a_status_not_garbage() -> None:
         QPSolver("daqp").solve(qp) if "daqp" in qpsolvers.available_solvers else NativePiqp().solve(qp),
     ):
         assert r.x is None and r.status is QPStatus.INFEASIBLE
+
+
+@pytest.mark.parametrize("backend", sorted(qpsolvers.available_solvers))
+def test_a_backends_warnings_become_the_result_not_warnings(backend: str) -> None:
+    """An infeasible QP through any backend: no warning escapes, the result says it failed."""
+    G = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    qp = QP(np.eye(2), np.zeros(2), G, np.array([-1.0, -1.0]))  # x <= -1 and x >= 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = solve_with_qpsolvers(qp, backend)
+    assert r.x is None and not r.solved
 
 
 def test_solver_exceptions_become_statuses() -> None:
