@@ -216,15 +216,22 @@ class Trace:
 
     def __init__(self) -> None:
         self._rows: list[VehicleRow] = []
+        self._columns: dict[str, NDArray[np.generic]] | None = None  # made once, until the next append
 
     def append(self, row: VehicleRow) -> None:
         self._rows.append(row)
+        self._columns = None
 
     def __len__(self) -> int:
         return len(self._rows)
 
     def columns(self) -> dict[str, NDArray[np.generic]]:
-        """Name -> numpy array (ints, floats, or str objects for ids/labels)."""
+        """Name -> numpy array (ints, floats, or str objects for ids/labels); read-only, shared by callers."""
+        if self._columns is None:
+            self._columns = self._make_columns()
+        return dict(self._columns)
+
+    def _make_columns(self) -> dict[str, NDArray[np.generic]]:
         out: dict[str, NDArray[np.generic]] = {}
         get = operator.attrgetter(*TRACE_COLUMNS)
         transposed = list(zip(*map(get, self._rows), strict=True)) if self._rows else [()] * len(TRACE_COLUMNS)
@@ -235,6 +242,7 @@ class Trace:
                 out[c] = np.asarray(vals, dtype=object)
             else:
                 out[c] = np.asarray(vals, dtype=np.float64)
+            out[c].flags.writeable = False
         return out
 
 
