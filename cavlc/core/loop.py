@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import operator
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Literal, Protocol
 
@@ -301,28 +301,12 @@ def _waiting_references(hold: TcavPlan, start: TcavPlan) -> dict[str, TcavPlan]:
     CHDVs open the gap the *manoeuvre* needs, not only the one the waiting
     TCAV needs.
     """
-    lo = TcavPlan(
-        None,
-        0.0,
-        True,
-        0.0,
-        0.0,
-        np.minimum(hold.x_m, start.x_m),
-        hold.y_m,
-        hold.heading_rad,
-        np.minimum(hold.v_mps, start.v_mps),
-    )
-    hi = TcavPlan(
-        None,
-        0.0,
-        True,
-        0.0,
-        0.0,
-        np.maximum(hold.x_m, start.x_m),
-        hold.y_m,
-        hold.heading_rad,
-        np.maximum(hold.v_mps, start.v_mps),
-    )
+
+    def bound(pick: Callable[[FloatArray, FloatArray], FloatArray]) -> TcavPlan:
+        x, v = pick(hold.x_m, start.x_m), pick(hold.v_mps, start.v_mps)
+        return TcavPlan(None, 0.0, True, 0.0, 0.0, x, hold.y_m, hold.heading_rad, v)
+
+    lo, hi = bound(np.minimum), bound(np.maximum)
     return {"FHDV1": lo, "PHDV1": hi}
 
 
