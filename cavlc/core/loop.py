@@ -217,13 +217,28 @@ class Trace:
     def __init__(self) -> None:
         self._rows: list[VehicleRow] = []
         self._columns: dict[str, NDArray[np.generic]] | None = None  # made once, until the next append
+        self._length: int | None = None  # set for a trace made from columns
+
+    @classmethod
+    def from_columns(cls, columns: dict[str, NDArray[np.generic]]) -> Trace:
+        """A finished trace given as columns (every name of ``TRACE_COLUMNS``, equal lengths); no appends."""
+        if set(columns) != set(TRACE_COLUMNS):
+            raise ValueError(f"trace columns must be {TRACE_COLUMNS}, got {tuple(columns)}")
+        trace = cls()
+        trace._columns = {c: columns[c] for c in TRACE_COLUMNS}
+        for a in trace._columns.values():
+            a.flags.writeable = False
+        trace._length = len(columns["step"])
+        return trace
 
     def append(self, row: VehicleRow) -> None:
+        if self._length is not None:
+            raise ValueError("a trace made from columns is finished: no rows can be appended")
         self._rows.append(row)
         self._columns = None
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return len(self._rows) if self._length is None else self._length
 
     def columns(self) -> dict[str, NDArray[np.generic]]:
         """Name -> numpy array (ints, floats, or str objects for ids/labels); read-only, shared by callers."""
