@@ -16,6 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cavlc.cli import app
+from cavlc.config import Scenario
 from cavlc.experiments import worker
 from cavlc.experiments.executors import run_sweep
 from cavlc.experiments.plan import SweepError, plan_sweep, sample_scenario, sample_seed
@@ -177,17 +178,17 @@ def test_a_failing_sample_becomes_an_error_row(
     sweep_file: Path, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     plan = plan_sweep(load_scenario(sweep_file))
-    bad_seed = plan.spec(5).seed
-    real = worker.run_scenario
-    failed: list[int] = []  # paired variants share seeds: fail only the first run with it (sample 5, in process)
+    bad = sample_scenario(plan, plan.spec(5))  # paired variants share seeds: fail this very scenario
+    real = worker.run_lockstep
+    calls: list[int] = []
 
-    def flaky(scenario: object) -> object:
-        if scenario.traffic.seed == bad_seed and not failed:  # type: ignore[attr-defined]
-            failed.append(1)
+    def flaky(scenarios: list[Scenario]) -> object:
+        calls.append(len(scenarios))
+        if bad in scenarios:
             raise FloatingPointError("injected failure")
-        return real(scenario)  # type: ignore[arg-type]
+        return real(scenarios)
 
-    monkeypatch.setattr(worker, "run_scenario", flaky)
+    monkeypatch.setattr(worker, "run_lockstep", flaky)
     run = run_sweep(plan, tmp_path, workers=1)
     assert run.errors == 1
     rows = pq.read_table(tmp_path / "results.parquet").to_pylist()
@@ -195,6 +196,7 @@ def test_a_failing_sample_becomes_an_error_row(
     assert rows[5]["completed"] is None and rows[5]["id"] == plan.spec(5).id
     ref = pq.read_table(reference / "results.parquet").to_pylist()
     assert rows[:5] + rows[6:] == ref[:5] + ref[6:], "the sweep goes on after the failing sample"
+    assert max(calls) > 1 and 1 in calls, "batches run in lockstep; the failing one again sample by sample"
 
 
 def test_run_sample_reproduces_its_row(

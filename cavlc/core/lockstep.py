@@ -11,7 +11,7 @@ calls per QP) is thereby shared by up to ``width`` runs.
 It is the same closed loop (Figure 4; see :mod:`cavlc.core.loop` for the
 algorithm) and gives the same :class:`~cavlc.core.loop.RunResult` (outcomes,
 events, trace), except for floating-point rounding: matrix-vector products
-are written here as sums over columns, so that a run's numbers do not depend
+are computed by :func:`rowdot` (``einsum``, not BLAS), so that a run's numbers do not depend
 on which other runs share its batch (a run gives the same result, bit for
 bit, whatever ``width`` and whatever its neighbours; tested). The tests
 compare both engines run by run.
@@ -61,8 +61,10 @@ from cavlc.core.traffic import SpeedDraw, draw_speeds, place_chdvs
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: Most runs stepped together (a sweep batch holds at most 64 samples).
-DEFAULT_WIDTH = 64
+#: Most runs stepped together. The per-step array work is shared by more runs the wider the
+#: batch (overhead over PIQP's solve time on the fig7 samples: 1.63x at 64, 1.51x at 128, 1.42x
+#: at 256, measured); a sweep batch holds at most this many samples.
+DEFAULT_WIDTH = 256
 
 # role indices in ROLES order (FHDV2, FHDV1, PHDV1, PHDV2)
 _F2, _F1, _P1, _P2 = (ROLES.index(r) for r in ("FHDV2", "FHDV1", "PHDV1", "PHDV2"))
@@ -79,15 +81,13 @@ _GAP_ROLES = ("FHDV1", "PHDV1", "FHDV2", "PHDV2")
 
 
 def rowdot(A: FloatArray, X: FloatArray) -> FloatArray:
-    """``X @ A.T`` row by row, as a sum over the columns of ``X`` in order.
+    """``X @ A.T``, each row's result depending on that row alone.
 
-    Each row's result depends on that row alone (a BLAS product may round a
-    row differently with the number of rows), which keeps a run independent
-    of its batch.
+    A BLAS product (``@``) may round a row differently with the number of
+    rows in the batch (measured here: it does); ``einsum``'s own loops do
+    not, which keeps a run's numbers independent of its batch (tested).
     """
-    out: FloatArray = X[:, 0, None] * A[:, 0]
-    for k in range(1, X.shape[1]):
-        out = out + X[:, k, None] * A[:, k]
+    out: FloatArray = np.einsum("bk,mk->bm", X, A)
     return out
 
 
@@ -95,8 +95,8 @@ def rowdot(A: FloatArray, X: FloatArray) -> FloatArray:
 class SolveStats:
     """What the QP solves of :func:`run_lockstep` cost, for benchmarks.
 
-    ``piqp_solve_s`` is PIQP's own ``info.solve_time``, summed; it is only
-    measured when the scenarios' solver options set ``compute_timings``.
+    ``iterations`` and ``piqp_solve_s`` (PIQP's own ``info.solve_time``) are
+    summed only when the scenarios' solver options set ``compute_timings``.
     Runs given up and run again by the single-run loop count in ``rerun``
     (their QPs are counted too).
     """
@@ -192,8 +192,8 @@ class _Solutions:
     v: FloatArray
     slack0: FloatArray  # (k,) first velocity slack
     level: IntArray  # (k,): 0..3, -1 = no solution (no fallback asked)
-    #: per run: the attempts whose status is neither solved nor infeasible (they make events)
-    notes: list[list[tuple[int, QPStatus, str]]] = field(default_factory=list)
+    #: position -> the attempts whose status is neither solved nor infeasible (they make events)
+    notes: dict[int, list[tuple[int, QPStatus, str]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -267,6 +267,9 @@ class _Lockstep:
         self.c_ids = np.empty((B, 5), dtype=object)  # TCAV, then ROLES
         self.c_ids[:, 0] = [s.cav.id for s in scenarios]
         self.profiles: list[list[CooperationProfile]] = [[] for _ in range(B)]
+        self.profile_table: list[CooperationProfile] = []  # the distinct profiles of the batch
+        self.profile_codes: dict[CooperationProfile, int] = {}
+        self.p_index = np.zeros((B, 4), dtype=np.int64)  # run, role -> index in profile_table
         self.p_dmax = np.zeros((B, 4))
         self.p_amax = np.zeros((B, 4))
         self.min_dist = np.full((B, 4), math.inf)
@@ -315,6 +318,11 @@ class _Lockstep:
             self.c_ids[i, r + 1] = c.id
             self.p_dmax[i, r], self.p_amax[i, r] = c.profile.d_max_mps2, c.profile.a_max_mps2
         self.profiles[i] = [placed[role].profile for role in ROLES]
+        for r, prof in enumerate(self.profiles[i]):
+            if prof not in self.profile_codes:
+                self.profile_codes[prof] = len(self.profile_table)
+                self.profile_table.append(prof)
+            self.p_index[i, r] = self.profile_codes[prof]
         self.c_aprev[i] = math.nan
         self.c_lane[i] = lc.target_lane
         self.y_target[i] = lc.target_lane * self.lane_w
@@ -584,18 +592,14 @@ class _Lockstep:
             got = self._bounds[key] = (lb, ub, conflict)
         return got
 
-    def _solver(self, st: _Structure, q: FloatArray, h: FloatArray, lb: FloatArray, ub: FloatArray) -> Any:
-        d = self.pool.get(st.qp_key)
-        if d is None:
-            d = self.native._new_solver()
-            d.setup(P=np.asfortranarray(st.P), c=q, G=np.asfortranarray(st.G), h_u=h, x_l=lb, x_u=ub)
-            self.pool[st.qp_key] = d
-        return d
-
-    def _solve_level(self, pb: _Problems, rows: IntArray, level: int) -> tuple[FloatArray, list[QPResult | None]]:
+    def _solve_level(
+        self, pb: _Problems, rows: IntArray, level: int
+    ) -> tuple[FloatArray, NDArray[np.bool_], dict[int, QPResult]]:
         """Solve the QPs of ``pb``'s runs ``rows`` (positions in ``pb.idx``) at relaxation ``level``.
 
-        Returns ``x`` (len(rows), n_max) and per run the result when it is not solved (``None``: solved).
+        Returns ``x`` (len(rows), n_max), which runs are solved, and the result of each run that is not
+        (by position in ``rows``). The runs are grouped by profile and by whether an applied input is
+        known: one QP structure and one ``lb``/``ub`` per group.
         """
         mpc, Nc, Np = self.mpc, self.Nc, self.Np
         idx = pb.idx[rows]
@@ -613,93 +617,90 @@ class _Lockstep:
             parts.append(pb.secondary[rows])
         bounds = np.concatenate(parts, axis=1)
         npos = Np if level >= 2 else 0
-        n_max = Nc + Np + npos
-        X = np.full((len(rows), n_max), np.nan)
-        results: list[QPResult | None] = [None] * len(rows)
-        # runs by structure: their profile's velocity rows and slack weight, and whether u_prev is known
-        by_st: dict[tuple[int, float, bool], list[int]] = {}
-        for r, i in enumerate(idx):
-            prof = self.profiles[i][pb.role]
-            nv = Np if level >= 1 else (Nc if prof.velocity == "soft" else 0)
-            ap = bool(applied[r]) if applied is not None else False
-            by_st.setdefault((nv, prof.slack_weight, ap), []).append(r)
+        X = np.full((len(rows), Nc + Np + npos), np.nan)
+        solved = np.zeros(len(rows), dtype=bool)
+        failed: dict[int, QPResult] = {}
+        code = self.p_index[idx, pb.role] * 2
+        if applied is not None:
+            code = code + applied
         M_h: FloatArray | None = None
-        for (nv, w_v, ap), members in by_st.items():
-            st = mpc._structure(pb.side, nv, npos, w_v, lane, sec, ap)
+        timings, statuses, tol = self.timings, self.statuses, self.tolerance
+        for c in np.unique(code).tolist():
+            sel = np.flatnonzero(code == c)
+            prof = self.profile_table[c // 2]
+            nv = Np if level >= 1 else (Nc if prof.velocity == "soft" else 0)
+            st = mpc._structure(pb.side, nv, npos, prof.slack_weight, lane, sec, bool(c % 2))
             if M_h is None:  # the free-motion rows and signs are the same for every structure of this role
                 M_h = st.sign * (bounds - rowdot(st.M, x0))
-            sel = np.array(members)
+            lb, ub, conflict = self._bounds_for(st, prof, level >= 2)
             n = st.n
             Q = np.zeros((len(sel), n))
             Q[:, :Nc] = q_u[sel]
-            H = np.ascontiguousarray(M_h[sel])
+            H = M_h[sel]
             ok = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
             Xs = np.full((len(sel), n), np.nan)
-            statuses: list[QPStatus] = []
-            iters = 0
-            for r_local, r in enumerate(sel):
-                i = idx[r]
-                lb, ub, conflict = self._bounds_for(st, self.profiles[i][pb.role], level >= 2)
-                if not ok[r_local]:
-                    qp = QP(P=st.P, q=Q[r_local], G=st.G, h=H[r_local], lb=lb, ub=ub)
-                    msg = validate(qp) or "invalid QP vectors"
-                    results[r] = QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, msg)
-                    statuses.append(QPStatus.ERROR)
-                    continue
-                if conflict:
-                    results[r] = QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
-                    statuses.append(QPStatus.INFEASIBLE)
-                    continue
+            status: list[QPStatus] = [QPStatus.ERROR] * len(sel)
+            iters, piqp_s = 0, 0.0
+            todo = [] if conflict else np.flatnonzero(ok).tolist()
+            pool, key = self.pool, st.qp_key
+            for r_local in todo:
                 q, h = Q[r_local], H[r_local]
-                d = self._solver(st, q, h, lb, ub)
+                run = int(idx[sel[r_local]])
+                # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what
+                # that solver solved before (measured), so sharing one across runs would tie a run to its batch
+                d = pool.get((run, key))
                 try:
-                    # always every vector: a PIQP solve then does not depend on what was solved before
+                    if d is None:
+                        d = self.native.new_solver()
+                        d.setup(P=np.asfortranarray(st.P), c=q, G=np.asfortranarray(st.G), h_u=h, x_l=lb, x_u=ub)
+                        pool[(run, key)] = d
                     d.update(c=q, h_u=h, x_l=lb, x_u=ub)
-                    status = d.solve()
+                    status[r_local] = statuses.get(d.solve(), QPStatus.ERROR)
                     res = d.result
                     Xs[r_local] = res.x
-                    it = int(res.info.iter)
+                    if timings:  # iterations and PIQP's own time, for benchmarks only
+                        info = res.info
+                        iters += info.iter
+                        piqp_s += info.solve_time
                 except Exception as exc:  # a backend failure is a status
-                    self.pool.pop(st.qp_key, None)
-                    results[r] = QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, f"{type(exc).__name__}: {exc}")
-                    statuses.append(QPStatus.ERROR)
-                    continue
-                iters += it
-                if self.timings:
-                    self._piqp_s += float(res.info.solve_time)
-                statuses.append(self.statuses.get(status, QPStatus.ERROR))
+                    pool.pop((run, key), None)
+                    failed[int(sel[r_local])] = QPResult(
+                        None, QPStatus.ERROR, None, 0.0, math.nan, f"{type(exc).__name__}: {exc}"
+                    )
             self._qps += len(sel)
             self._iters += iters
+            self._piqp_s += piqp_s
             # the checks of qp._checked, for the whole group at once
             finite = np.isfinite(np.add.reduce(Xs, axis=1))
             with np.errstate(invalid="ignore"):
-                Gx = rowdot(st.G, Xs)
-                lb_all = np.stack([self._bounds_for(st, self.profiles[idx[r]][pb.role], level >= 2)[0] for r in sel])
-                ub_all = np.stack([self._bounds_for(st, self.profiles[idx[r]][pb.role], level >= 2)[1] for r in sel])
-                worst = np.maximum.reduce(Gx - H, axis=1)
-                worst = np.maximum(worst, np.maximum.reduce(lb_all - Xs, axis=1))
-                worst = np.maximum(worst, np.maximum.reduce(Xs - ub_all, axis=1))
+                worst = np.maximum.reduce(rowdot(st.G, Xs) - H, axis=1)
+                worst = np.maximum(worst, np.maximum.reduce(lb - Xs, axis=1))
+                worst = np.maximum(worst, np.maximum.reduce(Xs - ub, axis=1))
                 worst = np.maximum(worst, 0.0)
-            for r_local, r in enumerate(sel):
-                if results[r] is not None:
+            good = finite & (worst <= tol) & np.array([x is QPStatus.SOLVED for x in status], dtype=bool)
+            X[sel[good], :n] = Xs[good]
+            X[sel[good], n:] = 0.0  # [U; delta (nv); sigma (npos)]; npos > 0 only at level 2, where nv = Np
+            solved[sel[good]] = True
+            for r_local in np.flatnonzero(~good).tolist():
+                r = int(sel[r_local])
+                if r in failed:
                     continue
-                status = statuses[r_local]
-                if not finite[r_local]:
-                    bad = QPStatus.NUMERICAL if status is QPStatus.SOLVED else status
-                    results[r] = QPResult(None, bad, None, 0.0, math.nan, "no finite x")
-                elif status is not QPStatus.SOLVED:
-                    results[r] = QPResult(None, status, None, 0.0, float(worst[r_local]))
-                elif not worst[r_local] <= self.tolerance:
-                    res_v = float(worst[r_local])
-                    results[r] = QPResult(
-                        None, QPStatus.NUMERICAL, None, 0.0, res_v,
-                        f"residual {res_v:.3g} above tolerance {self.tolerance:.3g}",
-                    )  # fmt: skip
+                stat = status[r_local]
+                if conflict:
+                    failed[r] = QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
+                elif not ok[r_local]:
+                    qp = QP(P=st.P, q=Q[r_local], G=st.G, h=H[r_local], lb=lb, ub=ub)
+                    failed[r] = QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, validate(qp) or "invalid vectors")
+                elif not finite[r_local]:
+                    bad = QPStatus.NUMERICAL if stat is QPStatus.SOLVED else stat
+                    failed[r] = QPResult(None, bad, None, 0.0, math.nan, "no finite x")
+                elif stat is not QPStatus.SOLVED:
+                    failed[r] = QPResult(None, stat, None, 0.0, float(worst[r_local]))
                 else:
-                    # [U; delta (nv); sigma (npos)]; npos > 0 only at level 2, where nv = Np
-                    X[r, :n] = Xs[r_local]
-                    X[r, n:] = 0.0
-        return X, results
+                    res_v = float(worst[r_local])
+                    message = f"residual {res_v:.3g} above tolerance {tol:.3g}"
+                    failed[r] = QPResult(None, QPStatus.NUMERICAL, None, 0.0, res_v, message)
+        return X, solved, failed
 
     def _ladder(self, pb: _Problems, first: int, last: int, fallback: bool) -> _Solutions:
         """``ChdvMpc.solve`` for every run of ``pb``: levels ``first..last``, then the fallback input or level -1."""
@@ -708,37 +709,33 @@ class _Lockstep:
         U = np.full((k, Nc), math.nan)
         slack0 = np.zeros(k)
         level = np.full(k, -1, dtype=np.int64)
-        notes: list[list[tuple[int, QPStatus, str]]] = [[] for _ in range(k)]
+        notes: dict[int, list[tuple[int, QPStatus, str]]] = {}
         pending = np.arange(k)
         for lv in range(first, last + 1):
             if pending.size == 0:
                 break
-            X, results = self._solve_level(pb, pending, lv)
-            still = []
-            for r_local, r in enumerate(pending):
-                res = results[r_local]
-                i = pb.idx[r]
-                if res is None:
-                    self.qp_solved[i] += 1
-                    level[r] = lv
-                    U[r] = X[r_local, :Nc]
-                    slack0[r] = X[r_local, Nc]
-                else:
-                    self.qp_failed[i] += 1
-                    if res.status not in (QPStatus.SOLVED, QPStatus.INFEASIBLE):
-                        notes[r].append((lv, res.status, res.message))
-                    still.append(r)
-            pending = np.array(still, dtype=np.int64)
+            rows_now = pending
+            X, solved, failed = self._solve_level(pb, rows_now, lv)
+            done = pending[solved]
+            self.qp_solved[pb.idx[done]] += 1
+            level[done] = lv
+            U[done] = X[solved, :Nc]
+            slack0[done] = X[solved, Nc]
+            pending = pending[~solved]
+            self.qp_failed[pb.idx[pending]] += 1
+            for r_local, res in failed.items():
+                if res.status not in (QPStatus.SOLVED, QPStatus.INFEASIBLE):
+                    notes.setdefault(int(rows_now[r_local]), []).append((lv, res.status, res.message))
         x0 = pb.x0
         if pending.size and fallback:
             self._fallback_inputs(pb, pending, U, level)
-        solved = level >= 0
+        solved_any = level >= 0
         x = np.full((k, Np), math.nan)
         v = np.full((k, Np), math.nan)
-        if solved.any():
-            Us, x0s = U[solved], x0[solved]
-            x[solved] = rowdot(self.mpc.MxX, x0s) + rowdot(self.mpc.Sx, Us)
-            v[solved] = rowdot(self.mpc.MxV, x0s) + rowdot(self.mpc.Sv, Us)
+        if solved_any.any():
+            Us, x0s = U[solved_any], x0[solved_any]
+            x[solved_any] = rowdot(self.mpc.MxX, x0s) + rowdot(self.mpc.Sx, Us)
+            v[solved_any] = rowdot(self.mpc.MxV, x0s) + rowdot(self.mpc.Sv, Us)
         slack0[level == 3] = 0.0
         slack0[level < 0] = math.nan
         return _Solutions(U, x, v, slack0, level, notes)
@@ -825,7 +822,7 @@ class _Lockstep:
         l1, l2 = sc0.safety.l1_m, sc0.safety.l2_m
         gaps = np.stack([x - cx[:, _F1], cx[:, _P1] - x, cx[:, _F1] - cx[:, _F2], cx[:, _P2] - cx[:, _P1]], axis=1)
         short: NDArray[np.bool_] = gaps < np.array([l1, l1, l2, l2])
-        any_short: NDArray[np.bool_] = short.any(axis=1)
+        any_short = np.asarray(short.any(axis=1), dtype=bool)
         cand = ~any_short & plan.window_ok
         feasible = np.zeros(len(idx), dtype=bool)
         near0: dict[int, _Solutions] | None = None
@@ -922,7 +919,9 @@ class _Lockstep:
     def _apply_events(self, idx: IntArray, sols: dict[int, _Solutions]) -> None:
         """Events and counters of the applied solutions (``_Run._apply_events``), roles in ROLES order."""
         levels = np.stack([sols[r].level for r in range(4)], axis=1)  # (k, 4) in ROLES order
-        noted = np.array([any(sols[r].notes[n] for r in range(4)) for n in range(len(idx))], dtype=bool)
+        noted = np.zeros(len(idx), dtype=bool)
+        for r in range(4):
+            noted[list(sols[r].notes)] = True
         relaxed = (levels >= 1) & (levels <= 2)
         self.relaxations[idx] += relaxed.sum(axis=1)
         self.fallbacks[idx] += (levels == 3).sum(axis=1)
@@ -931,7 +930,7 @@ class _Lockstep:
             for r, role in enumerate(ROLES):
                 s = sols[r]
                 cid = str(self.c_ids[i, r + 1])
-                for lv, st, msg in s.notes[n]:
+                for lv, st, msg in s.notes.get(n, ()):
                     self._event(i, "solver_failure", "error", f"{role} QP level {lv}: {st.value} {msg}".strip(), cid)
                 lv = int(s.level[n])
                 if lv == 3:
@@ -1083,7 +1082,11 @@ def _concat_plans(ps: list[_Plans]) -> _Plans:
 
 
 def _take_sols(s: _Solutions, rows: IntArray) -> _Solutions:
-    return _Solutions(s.U[rows], s.x[rows], s.v[rows], s.slack0[rows], s.level[rows], [s.notes[r] for r in rows])
+    notes = {}
+    if s.notes:
+        where = {int(old): new for new, old in enumerate(rows.tolist())}
+        notes = {where[old]: n for old, n in s.notes.items() if old in where}
+    return _Solutions(s.U[rows], s.x[rows], s.v[rows], s.slack0[rows], s.level[rows], notes)
 
 
 def _concat_sols(ss: list[_Solutions]) -> _Solutions:
@@ -1093,4 +1096,9 @@ def _concat_sols(ss: list[_Solutions]) -> _Solutions:
     def cat(name: str) -> NDArray[Any]:
         return np.concatenate([getattr(s, name) for s in ss])
 
-    return _Solutions(cat("U"), cat("x"), cat("v"), cat("slack0"), cat("level"), [n for s in ss for n in s.notes])
+    notes: dict[int, list[tuple[int, QPStatus, str]]] = {}
+    offset = 0
+    for s in ss:
+        notes.update({offset + r: n for r, n in s.notes.items()})
+        offset += len(s.level)
+    return _Solutions(cat("U"), cat("x"), cat("v"), cat("slack0"), cat("level"), notes)

@@ -278,7 +278,8 @@ class NativePiqp:
         self._solvers: dict[Hashable, _Cached] = {}
         self._current: Any = None
 
-    def _new_solver(self) -> Any:
+    def new_solver(self) -> Any:
+        """A ``piqp.DenseSolver`` with this object's settings (not set up)."""
         solver = self._piqp.DenseSolver()
         for k, v in self.options.items():
             setattr(solver.settings, k, v)
@@ -293,8 +294,8 @@ class NativePiqp:
             problem_error = validate(qp, matrices=not known)
             if problem_error is not None:
                 return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
-        # the bounds of the last update, if these are the same read-only arrays (the MPC shares them
-        # per structure): already checked, and already in the solver
+        # bounds of a known structure already checked, if these are the same read-only arrays (the MPC
+        # shares them per structure)
         same_bounds = known and cached is not None and cached.has_bounds(qp.lb, qp.ub)
         if not same_bounds and _bounds_conflict(qp, self.tolerance):
             return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
@@ -302,14 +303,15 @@ class NativePiqp:
         try:
             if known and cached is not None:
                 solver = cached.solver
-                # keyword arguments only (piqp 0.7); shapes checked above since update() only prints errors
-                if same_bounds:
-                    solver.update(c=qp.q, h_u=qp.h)
-                else:
-                    solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
+                if not same_bounds:
                     cached.keep_bounds(qp.lb, qp.ub)
             else:
                 solver = self._setup(qp)
+            # every vector, every time (also right after setup): a PIQP solve then depends on this QP
+            # alone, not on what the solver solved before (measured: after setup, or with the bounds
+            # left out of update, results differ in the last bits). Keyword arguments only (piqp 0.7);
+            # shapes checked above since update() only prints errors.
+            solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
             self._current = solver
             status = solver.solve()
             result = solver.result
@@ -324,7 +326,7 @@ class NativePiqp:
         return _checked(qp, x, _piqp_status(status), iterations, time.perf_counter() - t0, self.tolerance)
 
     def _setup(self, qp: QP) -> Any:
-        solver = self._new_solver()
+        solver = self.new_solver()
         G = None if qp.G is None else np.asfortranarray(qp.G)
         solver.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
         if qp.structure_key is not None:

@@ -40,6 +40,7 @@ from typing import Any, Protocol, overload
 import numpy as np
 from numpy.typing import NDArray
 
+from cavlc.core.lockstep import DEFAULT_WIDTH
 from cavlc.experiments.plan import SampleSpec, SweepError, SweepPlan
 from cavlc.experiments.results import ResultsDir, missing
 from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_process
@@ -109,8 +110,8 @@ def default_workers() -> int:
 
 
 def batch_size_for(n: int, workers: int) -> int:
-    """About 10 batches per worker, at most 64 samples a batch."""
-    return max(1, min(64, math.ceil(n / (workers * 10))))
+    """About 10 batches per worker, at most ``DEFAULT_WIDTH`` (256) samples a batch: a batch runs in lockstep."""
+    return max(1, min(DEFAULT_WIDTH, math.ceil(n / (workers * 10))))
 
 
 def tapered_sizes(n: int, size: int, workers: int) -> list[int]:

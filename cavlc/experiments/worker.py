@@ -17,7 +17,9 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from cavlc.core.loop import RunResult, run_scenario
+from cavlc.config import Scenario
+from cavlc.core.lockstep import run_lockstep
+from cavlc.core.loop import RunResult
 from cavlc.core.safety import check_trace
 from cavlc.experiments.plan import SampleSpec, SweepPlan, sample_scenario
 
@@ -85,25 +87,55 @@ def outcome_columns(result: RunResult, violations: dict[str, int]) -> Row:
     }
 
 
-def run_sample(plan: SweepPlan, spec: SampleSpec) -> Row:
-    """Run one sample and check its trace; an exception becomes an error row."""
-    row = coordinates(plan, spec)
-    try:
-        scenario = sample_scenario(plan, spec)
-        result = run_scenario(scenario)
-        report = check_trace(result.trace_columns(), scenario)
-        kinds: dict[str, int] = {}
-        for v in report.violations:
-            kinds[v.kind] = kinds.get(v.kind, 0) + 1
-        row.update(outcome_columns(result, kinds))
-    except Exception as exc:  # the model failed on this sample: record it, go on
-        row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}"})
+def _outcome_row(row: Row, scenario: Scenario, result: RunResult) -> Row:
+    """``row`` completed with the outcome of ``result`` and the safety check of its trace."""
+    report = check_trace(result.trace_columns(), scenario)
+    kinds: dict[str, int] = {}
+    for v in report.violations:
+        kinds[v.kind] = kinds.get(v.kind, 0) + 1
+    row.update(outcome_columns(result, kinds))
     return row
 
 
+def _error_row(row: Row, exc: Exception) -> Row:
+    row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}"})
+    return row
+
+
+def run_sample(plan: SweepPlan, spec: SampleSpec) -> Row:
+    """Run one sample and check its trace; an exception becomes an error row.
+
+    The run goes through :func:`~cavlc.core.lockstep.run_lockstep`, alone: a
+    run's numbers there do not depend on its batch, so this gives the row the
+    sample has in any sweep.
+    """
+    row = coordinates(plan, spec)
+    try:
+        scenario = sample_scenario(plan, spec)
+        return _outcome_row(row, scenario, run_lockstep([scenario])[0])
+    except Exception as exc:  # the model failed on this sample: record it, go on
+        return _error_row(row, exc)
+
+
 def run_batch(plan: SweepPlan, specs: Sequence[SampleSpec]) -> list[Row]:
-    """Run samples one after the other (the unit of work sent to a worker)."""
-    return [run_sample(plan, spec) for spec in specs]
+    """Run samples together in lockstep (the unit of work sent to a worker).
+
+    If the batch raises, its samples are run again one at a time
+    (:func:`run_sample`), so that only the samples that fail become error rows.
+    """
+    try:
+        scenarios = [sample_scenario(plan, spec) for spec in specs]
+        results = run_lockstep(scenarios)
+    except Exception:  # some sample failed: find which, one by one
+        return [run_sample(plan, spec) for spec in specs]
+    rows = []
+    for spec, scenario, result in zip(specs, scenarios, results, strict=True):
+        row = coordinates(plan, spec)
+        try:
+            rows.append(_outcome_row(row, scenario, result))
+        except Exception as exc:
+            rows.append(_error_row(row, exc))
+    return rows
 
 
 # Process-pool workers receive the plan once, through the pool's initializer.
