@@ -97,8 +97,9 @@ class SolveStats:
 
     ``iterations`` and ``piqp_solve_s`` (PIQP's own ``info.solve_time``) are
     summed only when the scenarios' solver options set ``compute_timings``.
-    Runs given up and run again by the single-run loop count in ``rerun``
-    (their QPs are counted too).
+    Runs given up and run again by the single-run loop count in ``rerun``;
+    their QPs count twice, in lockstep until given up and again in the
+    single-run loop (both are spent).
     """
 
     qps: int = 0
@@ -120,9 +121,9 @@ class _CountingSolver:
     def solve(self, qp: QP) -> QPResult:
         result = self.native.solve(qp)
         self.stats.qps += 1
-        self.stats.iterations += result.iterations or 0
         current = self.native._current
         if self.timings and current is not None and result.iterations is not None and result.solve_time_s > 0.0:
+            self.stats.iterations += result.iterations
             self.stats.piqp_solve_s += float(current.result.info.solve_time)
         return result
 

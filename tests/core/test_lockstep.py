@@ -1,0 +1,181 @@
+"""The lockstep engine: the same runs as the single-run loop, whatever the batch.
+
+The two engines round differently (products written as ``einsum`` against
+BLAS matrix-vector products), and PIQP turns a last-bit difference in its
+data into one of its own precision (~1e-7 in an input), which the motion
+carries on: traces agree to ``TRACE_ATOL``, outcomes and events exactly
+(their numbers to ``REL``). Within the lockstep engine a run is the same bit
+for bit whatever its batch.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from core_helpers import lane_change, scenario
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_loop import squeeze, tight_gap
+
+from cavlc.config import ROLES, Scenario, SolverConfig, Traffic
+from cavlc.core.lockstep import SolveStats, run_lockstep
+from cavlc.core.loop import RunResult, run_scenario
+from cavlc.core.qp import QP, QPResult, QPSolver
+from cavlc.experiments.plan import plan_sweep, sample_scenario
+from cavlc.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+TRACE_ATOL = 1e-5  # [m, m/s, m/s^2, ...]
+REL = 1e-6
+
+
+class Counting:
+    """The scenario's own solver, counting QPs."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.inner = QPSolver(sc.solver.backend, sc.solver.options_dict())
+        self.n = 0
+
+    def solve(self, qp: QP) -> QPResult:
+        self.n += 1
+        return self.inner.solve(qp)
+
+
+def sweep_samples(name: str, every: int) -> list[Scenario]:
+    plan = plan_sweep(load_scenario(SCENARIOS / name))
+    return [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, every)]
+
+
+def mixed() -> list[Scenario]:
+    """Waiting and at once, single and sequences, every cooperation pattern, and one given up mid-manoeuvre."""
+    return [
+        tight_gap("active"),
+        tight_gap("inactive"),
+        load_scenario(SCENARIOS / "bilane.yaml"),
+        squeeze(-9.0, 13.0),
+        scenario(3, ["inactive", "active", "inactive", "active"], seed=4),
+        *sweep_samples("fig7_feasibility.yaml", 97),
+        *sweep_samples("fig9_bilane.yaml", 331),
+    ]
+
+
+def same_outcomes(a: RunResult, b: RunResult, rel: float) -> None:
+    assert len(a.outcomes) == len(b.outcomes)
+    for x, y in zip(a.outcomes, b.outcomes, strict=True):
+        dx, dy = x.as_dict(), y.as_dict()
+        for k, vx in dx.items():
+            vy = dy[k]
+            if isinstance(vx, float):
+                assert (math.isnan(vx) and math.isnan(vy)) or vx == pytest.approx(vy, rel=rel, abs=rel), (k, vx, vy)
+            elif isinstance(vx, dict):
+                assert vx.keys() == vy.keys() and all(vx[r] == pytest.approx(vy[r], rel=rel) for r in vx), k
+            else:
+                assert vx == vy, (k, vx, vy)
+
+
+def events(r: RunResult) -> list[tuple[Any, ...]]:
+    return [(e.kind, e.step, e.t, e.level, e.message, e.lane_change, e.vehicle) for e in r.events]
+
+
+def same_trace(a: RunResult, b: RunResult, atol: float) -> None:
+    ca, cb = a.trace_columns(), b.trace_columns()
+    assert ca.keys() == cb.keys()
+    for c in ca:
+        assert ca[c].dtype == cb[c].dtype and ca[c].shape == cb[c].shape, c
+        if ca[c].dtype.kind == "f":
+            np.testing.assert_allclose(ca[c], cb[c], rtol=0.0, atol=atol, err_msg=c)
+        else:
+            assert list(ca[c]) == list(cb[c]), c
+
+
+def identical(a: RunResult, b: RunResult) -> None:
+    same_outcomes(a, b, 0.0)
+    assert events(a) == events(b)
+    same_trace(a, b, 0.0)
+    assert (a.steps, a.end_t_s) == (b.steps, b.end_t_s)
+
+
+def test_lockstep_gives_the_single_run_loops_results() -> None:
+    runs = mixed()
+    stats = SolveStats()
+    got = run_lockstep(runs, stats=stats)
+    qps = 0
+    for sc, g in zip(runs, got, strict=True):
+        counting = Counting(sc)
+        ref = run_scenario(sc, solver=counting)
+        qps += counting.n
+        same_outcomes(ref, g, REL)
+        assert events(ref) == events(g), sc.name
+        same_trace(ref, g, TRACE_ATOL)
+        assert (ref.steps, ref.end_t_s, ref.scenario_name) == (g.steps, g.end_t_s, g.scenario_name)
+        assert len(g.trace) == len(ref.trace)
+    assert stats.rerun == 1 and stats.lockstep_runs == len(runs) - 1  # the squeezed run was given up
+    assert stats.qps > qps, "the given-up run's QPs in lockstep are spent too"
+    kept = [sc for sc in runs if sc.name != "squeeze"]
+    exact = SolveStats()
+    run_lockstep(kept, stats=exact)
+    squeezed = Counting(squeeze(-9.0, 13.0))
+    run_scenario(squeeze(-9.0, 13.0), solver=squeezed)
+    assert exact.qps == qps - squeezed.n, "the same QPs, no more, no fewer"
+    assert any(o.status == "failed" for r in got for o in r.outcomes)
+    assert any(o.waited_s > 0 for r in got for o in r.outcomes)
+
+
+def test_a_run_does_not_depend_on_its_batch() -> None:
+    runs = mixed()
+    together = run_lockstep(runs)
+    alone = [run_lockstep([sc])[0] for sc in runs]
+    order = list(range(len(runs)))
+    random.Random(1).shuffle(order)
+    shuffled = run_lockstep([runs[i] for i in order], width=3)
+    for i in range(len(runs)):
+        identical(together[i], alone[i])
+        identical(together[i], shuffled[order.index(i)])
+
+
+def test_a_given_up_run_is_the_single_run_loops_exactly() -> None:
+    sc = squeeze(-9.0, 13.0)
+    stats = SolveStats()
+    got = run_lockstep([tight_gap("active"), sc], stats=stats)[1]
+    identical(got, run_scenario(sc))
+    assert stats.rerun == 1 and got.outcomes[0].status == "aborted"
+
+
+def test_other_backends_go_to_the_single_run_loop() -> None:
+    sc = replace(tight_gap("active"), solver=SolverConfig("daqp"))
+    pytest.importorskip("daqp")
+    stats = SolveStats()
+    got = run_lockstep([sc, tight_gap("active")], stats=stats)
+    identical(got[0], run_scenario(sc))
+    assert stats.single == 1 and stats.lockstep_runs == 1
+
+
+def test_width_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="width"):
+        run_lockstep([tight_gap("active")], width=0)
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    seeds=st.lists(st.integers(0, 10_000), min_size=2, max_size=4),
+    coop=st.lists(st.sampled_from(["active", "inactive"]), min_size=4, max_size=4),
+    std=st.floats(0.0, 4.0),
+    n_lc=st.integers(1, 2),
+)
+def test_lockstep_matches_the_single_run_loop_for_any_traffic(
+    seeds: list[int], coop: list[str], std: float, n_lc: int
+) -> None:
+    base = Scenario(name="p", lane_changes=tuple(lane_change(i, i + 1, coop) for i in range(n_lc)))
+    runs = [replace(base, traffic=Traffic(seed=s, speed_std_mps=std)) for s in seeds]
+    for sc, got in zip(runs, run_lockstep(runs), strict=True):
+        ref = run_scenario(sc)
+        same_outcomes(ref, got, REL)
+        assert events(ref) == events(got)
+        same_trace(ref, got, TRACE_ATOL)
+        assert set(got.trace_columns()["role"]) == {"TCAV", *ROLES}
