@@ -926,12 +926,12 @@ class _Lockstep:
         relaxed = (levels >= 1) & (levels <= 2)
         self.relaxations[idx] += relaxed.sum(axis=1)
         self.fallbacks[idx] += (levels == 3).sum(axis=1)
-        for n in np.flatnonzero(noted | (levels >= 1).any(axis=1)):
+        for n in np.flatnonzero(noted | (levels >= 1).any(axis=1)).tolist():
             i = int(idx[n])
             for r, role in enumerate(ROLES):
                 s = sols[r]
                 cid = str(self.c_ids[i, r + 1])
-                for lv, st, msg in s.notes.get(n, ()):
+                for lv, st, msg in s.notes.get(n, []):
                     self._event(i, "solver_failure", "error", f"{role} QP level {lv}: {st.value} {msg}".strip(), cid)
                 lv = int(s.level[n])
                 if lv == 3:
