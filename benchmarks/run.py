@@ -8,11 +8,15 @@ Each figure is a function; every ratio's baseline is measured in the same
 run, on the same machine:
 
 - :func:`overhead_ratio`: closed-loop runs (``bilane`` and samples of the
-  quick fig7 sweep) on the native PIQP path, through a recorder passed as
-  ``solver=``: the loop's wall time per QP divided by PIQP's own time per QP
-  (``info.solve_time``, reported with ``compute_timings``; also against
-  ``info.run_time``, which adds set-up/update, and against the Python wall
-  time of :meth:`NativePiqp.solve`). Target <= 1.5 (reported, not asserted).
+  quick fig7 sweep) on the native PIQP path: wall time per QP divided by
+  PIQP's own time per QP (``info.solve_time``, reported with
+  ``compute_timings``). ``overhead_ratio`` runs them as sweeps do, in
+  lockstep (:func:`cavlc.core.lockstep.run_lockstep`); with ``--quick`` that
+  is one batch of 64 and ``bilane`` alone, so the full run's figure is the
+  one to quote. ``overhead_ratio_single_run``: one run after the other
+  through ``run_scenario`` (``cavlc run``), through a recorder passed as
+  ``solver=``, also against ``info.run_time`` and the Python wall time of
+  :meth:`NativePiqp.solve`. Target <= 1.5 (reported, not asserted).
 - :func:`overhead_floor`: the QPs of those runs replayed through bare PIQP
   calls (``overhead_floor_ratio``: what any Python caller solving one QP at a
   time pays) and through :meth:`NativePiqp.solve` (``overhead_wrapper_ratio``).
@@ -74,7 +78,8 @@ from typing import Any
 
 import numpy as np
 
-from cavlc.config import LaneChange, Scenario
+from cavlc.config import LaneChange, Scenario, SolverConfig
+from cavlc.core.lockstep import DEFAULT_WIDTH, SolveStats, run_lockstep
 from cavlc.core.loop import run_scenario
 from cavlc.core.mpc import ChdvMpc, ChdvProblem
 from cavlc.core.qp import QP, FloatArray, NativePiqp, QPResult, constraint_residual, solve_with_qpsolvers
@@ -155,9 +160,30 @@ def closed_loop_cases(quick: bool) -> list[Scenario]:
     return [load_scenario(SCENARIOS / "bilane.yaml"), *samples]
 
 
+def with_piqp_timings(s: Scenario) -> Scenario:
+    """``s`` with PIQP's own timings on (``compute_timings``), so that its ``info.solve_time`` is measured."""
+    options = dict(s.solver.options)
+    options["compute_timings"] = True
+    return dataclasses.replace(s, solver=SolverConfig(s.solver.backend, tuple(sorted(options.items()))))
+
+
 def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
-    """Loop wall time per QP over PIQP's own time per QP; also returns the QPs of the runs."""
-    for s in cases[:2]:  # warm-up: imports, first set-ups
+    """Wall time per QP over PIQP's own solve time per QP, for the same runs in both engines.
+
+    ``overhead_ratio``: the runs as a sweep runs them (:func:`run_lockstep`,
+    up to ``DEFAULT_WIDTH`` runs in lockstep; runs given up there are run
+    again by the single-run loop, and both attempts count, in wall time and
+    in PIQP's time). ``overhead_ratio_single_run``: one run after the other
+    through :func:`run_scenario`, as ``cavlc run`` does. Also returns the QPs
+    of the runs (for the floor and the solver comparison).
+    """
+    timed_cases = [with_piqp_timings(s) for s in cases]
+    run_lockstep(timed_cases[:8])  # warm-up: imports, first set-ups
+    stats = SolveStats()
+    t0 = time.perf_counter()
+    run_lockstep(timed_cases, stats=stats)
+    lockstep_s = time.perf_counter() - t0
+    for s in cases[:2]:  # warm-up
         run_scenario(s, solver=TimedPiqp(s.solver.options_dict()))
     total = 0.0
     count = 0
@@ -177,7 +203,13 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
         run_scenario(s, solver=collecting)
         qps.extend(collecting.qps)
     fig = {
-        "overhead_ratio": total / piqp_solve,
+        "overhead_ratio": lockstep_s / stats.piqp_solve_s,
+        "overhead_lockstep_us_per_qp": lockstep_s / stats.qps * 1e6,
+        "overhead_lockstep_piqp_solve_us_per_qp": stats.piqp_solve_s / stats.qps * 1e6,
+        "overhead_lockstep_qps": float(stats.qps),
+        "overhead_lockstep_reruns": float(stats.rerun),
+        "overhead_lockstep_width": float(DEFAULT_WIDTH),
+        "overhead_ratio_single_run": total / piqp_solve,
         "overhead_ratio_vs_piqp_run_time": total / piqp_run,
         "overhead_ratio_vs_native_solve_wall": total / wall,
         "overhead_loop_us_per_qp": total / count * 1e6,
@@ -186,11 +218,13 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
         "overhead_runs": float(len(cases)),
     }
     print(
-        f"overhead: {len(cases)} closed-loop runs, {count} QPs; loop {fig['overhead_loop_us_per_qp']:.0f} us per QP, "
-        f"PIQP's own solve_time {fig['overhead_piqp_solve_us_per_qp']:.1f} us per QP: ratio "
-        f"{fig['overhead_ratio']:.1f}x (target <= 1.5x; vs PIQP run_time "
-        f"{fig['overhead_ratio_vs_piqp_run_time']:.1f}x, vs NativePiqp.solve wall "
-        f"{fig['overhead_ratio_vs_native_solve_wall']:.1f}x)"
+        f"overhead: {len(cases)} closed-loop runs. In lockstep (sweeps, width {DEFAULT_WIDTH}): {stats.qps} QPs, "
+        f"{fig['overhead_lockstep_us_per_qp']:.1f} us per QP against PIQP's own solve_time "
+        f"{fig['overhead_lockstep_piqp_solve_us_per_qp']:.1f} us: ratio {fig['overhead_ratio']:.2f}x (target <= 1.5x; "
+        f"{stats.rerun} run(s) given up and run again). One run at a time (cavlc run): {count} QPs, "
+        f"{fig['overhead_loop_us_per_qp']:.0f} us per QP against {fig['overhead_piqp_solve_us_per_qp']:.1f} us: "
+        f"{fig['overhead_ratio_single_run']:.1f}x (vs PIQP run_time {fig['overhead_ratio_vs_piqp_run_time']:.1f}x, "
+        f"vs NativePiqp.solve wall {fig['overhead_ratio_vs_native_solve_wall']:.1f}x)"
     )
     return fig, qps
 

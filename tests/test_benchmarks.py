@@ -16,6 +16,8 @@ ROOT = Path(__file__).resolve().parent.parent
 #: Figures every quick run computes (one or more per benchmark function).
 EXPECTED = (
     "overhead_ratio",
+    "overhead_ratio_single_run",
+    "overhead_lockstep_us_per_qp",
     "overhead_ratio_vs_piqp_run_time",
     "overhead_ratio_vs_native_solve_wall",
     "overhead_floor_ratio",
