@@ -444,35 +444,44 @@ class _Lockstep:
         tan = np.tan(self.heading[idx])
         k = len(idx)
         col_a, col_v = a[:, None], v0[:, None]
-        d = self._distance(col_v, col_a, self.T_grid[None, :])  # (k, K)
-        T = np.broadcast_to(self.T_grid, (k, self.K))
+        L = np.zeros(k)
+        window_ok = np.zeros(k, dtype=bool)
+        any_valid = np.zeros(k, dtype=bool)
+        rest = np.arange(k)
+        d_prev = np.zeros(k)
+        t_prev = np.zeros(k)
         has_prev = np.zeros(k, dtype=bool)
         if prev_end is not None:
             d_prev = prev_end - x
             has_prev = d_prev > 1e-6
             t_prev = self._time_to_travel(v0, a, d_prev)
-            d = np.concatenate([d_prev[:, None], d], axis=1)
-            T = np.concatenate([t_prev[:, None], T], axis=1)
-        else:
-            d = np.concatenate([np.zeros((k, 1)), d], axis=1)
-            T = np.concatenate([np.zeros((k, 1)), T], axis=1)
-        valid = d > 1e-6
-        valid[:, 0] &= has_prev
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            peak = self._peak(tan[:, None], np.where(valid, d, 1.0), y_e[:, None], col_v, col_a)
-        roll_ok = (peak <= self.sc0.limits.a_lat_max_mps2 * (1.0 + _LAT_TOL)) & valid
-        end_x = x[:, None] + d
-        fx, fv = self.cx[idx, _F1, None], self.cv[idx, _F1, None]
-        px, pv = self.cx[idx, _P1, None], self.cv[idx, _P1, None]
-        win_ok = (end_x >= fx + fv * T + self.end_gap) & (end_x <= px + pv * T - self.end_gap)
-        good = roll_ok & win_ok
-        any_good, any_roll, any_valid = good.any(axis=1), roll_ok.any(axis=1), valid.any(axis=1)
-        # the first good candidate (the kept end point first), else the first rollover-free, else the gentlest
-        choice = np.where(any_good, np.argmax(good, axis=1), np.where(any_roll, np.argmax(roll_ok, axis=1), 0))
-        gentlest = np.argmin(np.where(valid, peak, np.inf), axis=1)
-        choice = np.where(any_good | any_roll, choice, gentlest)
-        rows = np.arange(k)
-        L = d[rows, choice]
+            # the kept end point alone first: where it is still good it is the choice (the grid is not needed)
+            good0 = (
+                has_prev
+                & self._candidates_ok(idx, x, tan, y_e, col_v, col_a, d_prev[:, None], t_prev[:, None])[0][:, 0]
+            )
+            L[good0], window_ok[good0], any_valid[good0] = d_prev[good0], True, True
+            rest = np.flatnonzero(~good0)
+        if rest.size:
+            r_idx, r_x = idx[rest], x[rest]
+            d = self._distance(col_v[rest], col_a[rest], self.T_grid[None, :])  # (k, K)
+            T = np.broadcast_to(self.T_grid, (rest.size, self.K))
+            d = np.concatenate([d_prev[rest, None], d], axis=1)  # column 0: the kept end point (if any)
+            T = np.concatenate([t_prev[rest, None], T], axis=1)
+            valid = d > 1e-6
+            valid[:, 0] &= has_prev[rest]
+            good, roll_ok, peak = self._candidates_ok(
+                r_idx, r_x, tan[rest], y_e[rest], col_v[rest], col_a[rest], np.where(valid, d, 1.0), T
+            )
+            good &= valid
+            roll_ok &= valid
+            any_good, any_roll = good.any(axis=1), roll_ok.any(axis=1)
+            # the first good candidate (the kept end point first), else the first rollover-free, else the gentlest
+            choice = np.where(any_good, np.argmax(good, axis=1), np.where(any_roll, np.argmax(roll_ok, axis=1), 0))
+            gentlest = np.argmin(np.where(valid, peak, np.inf), axis=1)
+            choice = np.where(any_good | any_roll, choice, gentlest)
+            L[rest] = d[np.arange(rest.size), choice]
+            window_ok[rest], any_valid[rest] = any_good, valid.any(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             c2 = (3.0 * y_e - 2.0 * L * tan) / L**2
             c3 = (L * tan - 2.0 * y_e) / L**3
@@ -481,12 +490,34 @@ class _Lockstep:
         has_path = ~straight & ~standing
         xs = x[:, None] + self._distance(col_v, col_a, self.t_np)
         vs = np.maximum(col_v + col_a * self.t_np, 0.0)
-        plans = _Plans(has_path, x, y, L, self.y_target[idx], tan, c2, c3, a.copy(), any_good | straight, xs, xs, vs)
+        plans = _Plans(has_path, x, y, L, self.y_target[idx], tan, c2, c3, a.copy(), window_ok | straight, xs, xs, vs)
         plans.y = np.where(has_path[:, None], self._y_at(plans, xs), y[:, None])
         if standing.any():
             still = self._hold(idx[standing], np.zeros(int(standing.sum())))
             plans.x[standing], plans.v[standing] = still.x, still.v
         return plans
+
+    def _candidates_ok(
+        self,
+        idx: IntArray,
+        x: FloatArray,
+        tan: FloatArray,
+        y_e: FloatArray,
+        v0: FloatArray,
+        a: FloatArray,
+        d: FloatArray,
+        T: FloatArray,
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], FloatArray]:
+        """Per run and candidate end point (``d`` ahead, reached at ``T``): rollover-free and in the window
+        (``good``), rollover-free (``roll_ok``), and the peak lateral acceleration."""
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            peak = self._peak(tan[:, None], d, y_e[:, None], v0, a)
+        roll_ok = peak <= self.sc0.limits.a_lat_max_mps2 * (1.0 + _LAT_TOL)
+        end_x = x[:, None] + d
+        fx, fv = self.cx[idx, _F1, None], self.cv[idx, _F1, None]
+        px, pv = self.cx[idx, _P1, None], self.cv[idx, _P1, None]
+        win_ok = (end_x >= fx + fv * T + self.end_gap) & (end_x <= px + pv * T - self.end_gap)
+        return roll_ok & win_ok, roll_ok, peak
 
     @staticmethod
     def _time_to_travel(v0: FloatArray, a: FloatArray, d: FloatArray) -> FloatArray:
@@ -644,9 +675,10 @@ class _Lockstep:
             iters, piqp_s = 0, 0.0
             todo = [] if conflict else np.flatnonzero(ok).tolist()
             pool, key = self.pool, st.qp_key
+            runs = idx[sel].tolist()
             for r_local in todo:
                 q, h = Q[r_local], H[r_local]
-                run = int(idx[sel[r_local]])
+                run = runs[r_local]
                 # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what
                 # that solver solved before (measured), so sharing one across runs would tie a run to its batch
                 d = pool.get((run, key))
