@@ -232,7 +232,8 @@ class _Lockstep:
         self.native = NativePiqp(options)  # validates the settings; makes the solvers
         self.timings = bool(options.get("compute_timings", False))
         self.tolerance = DEFAULT_TOLERANCE
-        self.pool: dict[object, Any] = {}
+        self.pool: dict[tuple[int, int], Any] = {}  # (run, structure id) -> its PIQP solver
+        self.structure_ids: dict[object, int] = {}
         self.statuses = _piqp_statuses()
         lim, ctl = sc.limits, sc.controller
         self.a_cap = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
@@ -670,36 +671,43 @@ class _Lockstep:
             Q[:, :Nc] = q_u[sel]
             H = M_h[sel]
             ok = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
-            Xs = np.full((len(sel), n), np.nan)
             status: list[QPStatus] = [QPStatus.ERROR] * len(sel)
+            xs: list[Any] = [None] * len(sel)
             iters, piqp_s = 0, 0.0
             todo = [] if conflict else np.flatnonzero(ok).tolist()
-            pool, key = self.pool, st.qp_key
+            # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what that
+            # solver solved before (measured), so sharing one across runs would tie a run to its batch
+            sid = self.structure_ids.setdefault(st.qp_key, len(self.structure_ids))
+            pool = self.pool
             runs = idx[sel].tolist()
+            q_rows, h_rows = list(Q), list(H)  # row views
             for r_local in todo:
-                q, h = Q[r_local], H[r_local]
-                run = runs[r_local]
-                # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what
-                # that solver solved before (measured), so sharing one across runs would tie a run to its batch
-                d = pool.get((run, key))
+                q, h = q_rows[r_local], h_rows[r_local]
+                where = (runs[r_local], sid)
+                d = pool.get(where)
                 try:
                     if d is None:
                         d = self.native.new_solver()
                         d.setup(P=np.asfortranarray(st.P), c=q, G=np.asfortranarray(st.G), h_u=h, x_l=lb, x_u=ub)
-                        pool[(run, key)] = d
+                        pool[where] = d
                     d.update(c=q, h_u=h, x_l=lb, x_u=ub)
                     status[r_local] = statuses.get(d.solve(), QPStatus.ERROR)
                     res = d.result
-                    Xs[r_local] = res.x
+                    xs[r_local] = res.x
                     if timings:  # iterations and PIQP's own time, for benchmarks only
                         info = res.info
                         iters += info.iter
                         piqp_s += info.solve_time
                 except Exception as exc:  # a backend failure is a status
-                    pool.pop((run, key), None)
+                    pool.pop(where, None)
+                    xs[r_local] = None
                     failed[int(sel[r_local])] = QPResult(
                         None, QPStatus.ERROR, None, 0.0, math.nan, f"{type(exc).__name__}: {exc}"
                     )
+            Xs = np.full((len(sel), n), np.nan)
+            got = [r for r in todo if xs[r] is not None]
+            if got:
+                Xs[got] = np.array([xs[r] for r in got])
             self._qps += len(sel)
             self._iters += iters
             self._piqp_s += piqp_s
