@@ -19,7 +19,10 @@ run, on the same machine:
   :meth:`NativePiqp.solve`. Target <= 1.5 (reported, not asserted).
 - :func:`overhead_floor`: the QPs of those runs replayed through bare PIQP
   calls (``overhead_floor_ratio``: what any Python caller solving one QP at a
-  time pays) and through :meth:`NativePiqp.solve` (``overhead_wrapper_ratio``).
+  time pays) and through :meth:`NativePiqp.solve` (``overhead_wrapper_ratio``);
+  :func:`overhead_lockstep_floor`: the lockstep engine's own PIQP calls
+  (its per-run solvers' set-ups, updates and solves) replayed the same way
+  (``overhead_lockstep_floor_ratio``).
 - :func:`solvers`: the QPs of those runs, collected once, solved by the
   native PIQP path and every installed qpsolvers backend: median time per
   solve, and the largest deviation of ``x`` from a reference (native PIQP,
@@ -227,6 +230,78 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
         f"vs NativePiqp.solve wall {fig['overhead_ratio_vs_native_solve_wall']:.1f}x)"
     )
     return fig, qps
+
+
+class _RecordedSolver:
+    """A PIQP solver that records every call made to it (benchmark instrumentation only)."""
+
+    count = 0
+
+    def __init__(self, inner: Any, calls: list[tuple[int, str, dict[str, Any] | None]]) -> None:
+        self.inner, self.calls = inner, calls
+        self.id = _RecordedSolver.count
+        _RecordedSolver.count += 1
+
+    def setup(self, **kw: Any) -> Any:
+        self.calls.append((self.id, "setup", {k: np.array(v, order="F") for k, v in kw.items()}))
+        return self.inner.setup(**kw)
+
+    def update(self, **kw: Any) -> Any:
+        self.calls.append((self.id, "update", {k: np.array(v) for k, v in kw.items()}))
+        return self.inner.update(**kw)
+
+    def solve(self) -> Any:
+        self.calls.append((self.id, "solve", None))
+        return self.inner.solve()
+
+    @property
+    def result(self) -> Any:
+        return self.inner.result
+
+
+def overhead_lockstep_floor(cases: list[Scenario]) -> Figures:
+    """``overhead_lockstep_floor_ratio``: lockstep's own PIQP calls (its per-run solvers' set-ups, updates and
+    solves, in its order) replayed through a bare Python loop, over PIQP's solve time: what that call pattern
+    costs before cavlc does anything (the rest of ``overhead_ratio`` is cavlc's own work)."""
+    import piqp
+
+    calls: list[tuple[int, str, dict[str, Any] | None]] = []
+    original = NativePiqp.new_solver
+    NativePiqp.new_solver = lambda self: _RecordedSolver(original(self), calls)  # type: ignore[method-assign]
+    try:
+        run_lockstep([with_piqp_timings(s) for s in cases])
+    finally:
+        NativePiqp.new_solver = original  # type: ignore[method-assign]
+
+    def replay() -> tuple[float, float]:
+        solvers: dict[int, Any] = {}
+        solve_s = 0.0
+        t0 = time.perf_counter()
+        for sid, what, kw in calls:
+            if what == "setup":
+                d = piqp.DenseSolver()
+                d.settings.compute_timings = True
+                d.setup(**(kw or {}))
+                solvers[sid] = d
+            elif what == "update":
+                solvers[sid].update(**(kw or {}))
+            else:
+                d = solvers[sid]
+                d.solve()
+                res = d.result
+                res.x  # noqa: B018 - reading x is part of any caller's cost
+                solve_s += res.info.solve_time
+        return time.perf_counter() - t0, solve_s
+
+    replay()  # warm-up
+    floor = min(w / sv for w, sv in (replay(), replay(), replay()))
+    setups = sum(1 for _, what, _ in calls if what == "setup")
+    solves = sum(1 for _, what, _ in calls if what == "solve")
+    print(
+        f"overhead floor in lockstep: its {solves} PIQP solves, {setups} set-ups (a solver per run and structure) "
+        f"and updates replayed through bare calls: {floor:.2f}x PIQP's solve_time (best of 3)"
+    )
+    return {"overhead_lockstep_floor_ratio": floor, "overhead_lockstep_setups": float(setups)}
 
 
 def overhead_floor(qps: list[QP], loop_us_per_qp: float) -> Figures:
@@ -1093,9 +1168,11 @@ def main() -> None:
 
     if "overhead" in only or "solvers" in only:
         t = time.perf_counter()
-        fig, qps = overhead_ratio(closed_loop_cases(args.quick))
+        cases = closed_loop_cases(args.quick)
+        fig, qps = overhead_ratio(cases)
         figures.update(fig)
         figures.update(overhead_floor(qps, fig["overhead_loop_us_per_qp"]))
+        figures.update(overhead_lockstep_floor(cases))
         section("overhead", t)
         if "solvers" in only:
             t = time.perf_counter()

@@ -21,6 +21,7 @@ EXPECTED = (
     "overhead_ratio_vs_piqp_run_time",
     "overhead_ratio_vs_native_solve_wall",
     "overhead_floor_ratio",
+    "overhead_lockstep_floor_ratio",
     "overhead_wrapper_ratio",
     "solver_piqp_native_median_us",
     "solver_piqp_native_max_deviation",
