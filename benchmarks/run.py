@@ -1084,7 +1084,9 @@ def _feasible_share(rows: list[Any]) -> float:
 def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
     """The full fig7 sweep with the default solver and with :data:`FASTEST_ACCURATE`.
 
-    Full mode: both measured with the default workers. ``--quick``: every
+    Full mode: both measured with the default workers, and the default solver's
+    sweep also on one worker (``worker_scaling_2_fig7_full``: the 2-worker
+    scaling of a study-sized sweep, whose fixed costs are a small share). ``--quick``: every
     48th sample run in process with each backend; the 1-core time
     extrapolated to the whole plan, and divided by ``worker_scaling_2`` for
     the default 2 workers (``fig7_full_seconds``).
@@ -1122,6 +1124,12 @@ def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
                 shares[backend or "piqp"] = float(np.mean(run.results.column("feasible_within_wait").to_numpy()))
             total = run.wall_time_s
             how = f"measured, {run.executor}: {total:.0f} s"
+            if backend is None:  # the study-sized sweep on one worker too: scaling where fixed costs are small
+                with tempfile.TemporaryDirectory() as tmp:
+                    one = run_sweep(bplan, Path(tmp) / "fig7", workers=1).wall_time_s
+                fig["fig7_full_seconds_1_worker"] = one
+                fig["worker_scaling_2_fig7_full"] = one / total
+                how += f"; in process on 1 worker {one:.0f} s ({one / total:.2f}x)"
         fig[f"fig7_full_seconds{name}"] = total
         texts.append(f"{backend or 'piqp (default)'}: {how}")
     for b, share in shares.items():

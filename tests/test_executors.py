@@ -35,7 +35,7 @@ def test_tapered_sizes_cover_every_sample_and_shrink_towards_the_end(n: int, wor
     assert sum(sizes) == n
     assert all(1 <= s <= size for s in sizes)
     assert sizes == sorted(sizes, reverse=True)  # never grows again
-    assert all(s >= max(1, size // 8) for s in sizes[:-1])  # no needless tiny batches but the remainder
+    assert all(s >= max(1, size // 4) for s in sizes[:-1])  # no needless tiny batches but the remainder
     if size > 1 and n >= 4 * workers * size:  # much to do: full batches first, the taper only at the end
         assert sizes[0] == size and sizes[-1] < size
 

@@ -234,6 +234,7 @@ class _Lockstep:
         self.tolerance = DEFAULT_TOLERANCE
         self.pool: dict[tuple[int, int], Any] = {}  # (run, structure id) -> its PIQP solver
         self.structure_ids: dict[object, int] = {}
+        self.run_solvers: list[list[tuple[int, int]]] = [[] for _ in range(B)]  # a run's keys in pool
         self.statuses = _piqp_statuses()
         lim, ctl = sc.limits, sc.controller
         self.a_cap = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
@@ -410,6 +411,9 @@ class _Lockstep:
         )
         self.active[i] = False
         self.end_step[i] = self.step
+        for where in self.run_solvers[i]:  # a finished run's solvers are not needed any more
+            self.pool.pop(where, None)
+        self.run_solvers[i] = []
 
     def _fail(self, i: int, reason: str, kind: EventKind) -> None:
         out = self.outcomes[i][-1]
@@ -690,6 +694,7 @@ class _Lockstep:
                         d = self.native.new_solver()
                         d.setup(P=np.asfortranarray(st.P), c=q, G=np.asfortranarray(st.G), h_u=h, x_l=lb, x_u=ub)
                         pool[where] = d
+                        self.run_solvers[where[0]].append(where)
                     d.update(c=q, h_u=h, x_l=lb, x_u=ub)
                     status[r_local] = statuses.get(d.solve(), QPStatus.ERROR)
                     res = d.result
@@ -950,6 +955,9 @@ class _Lockstep:
             gone = idx[failed]
             self.active[gone] = False
             self.given_up[gone] = True
+            for i in gone.tolist():
+                for where in self.run_solvers[i]:
+                    self.pool.pop(where, None)
             keep = np.flatnonzero(~failed)
             idx, plan = idx[keep], _take_plans(plan, keep)
             near = {r: _take_sols(s, keep) for r, s in near.items()}

@@ -110,21 +110,26 @@ def default_workers() -> int:
 
 
 def batch_size_for(n: int, workers: int) -> int:
-    """About 10 batches per worker, at most ``DEFAULT_WIDTH`` (256) samples a batch: a batch runs in lockstep."""
-    return max(1, min(DEFAULT_WIDTH, math.ceil(n / (workers * 10))))
+    """About 4 batches per worker, at most ``DEFAULT_WIDTH`` (256) samples a batch.
+
+    A batch runs in lockstep, whose cost per sample falls with the batch's
+    width (its per-step array work is shared): few wide batches, and the
+    taper (:func:`tapered_sizes`) for the balance at the end.
+    """
+    return max(1, min(DEFAULT_WIDTH, math.ceil(n / (workers * 4))))
 
 
 def tapered_sizes(n: int, size: int, workers: int) -> list[int]:
     """Batch sizes for ``n`` samples: ``size``, shrinking towards the end so that the workers finish together.
 
     Each batch takes at most a ``2 * workers``-th of what remains (and at
-    least an eighth of ``size``): full batches while much remains, then
+    least a quarter of ``size``): full batches while much remains, then
     smaller and smaller ones, so the last batch one worker is still running
     when the others have nothing left is a small one (with equal batches a
     worker idled for up to a whole batch at the end).
     """
     sizes: list[int] = []
-    smallest = max(1, size // 8)
+    smallest = max(1, size // 4)
     left = n
     while left > 0:
         take = min(left, max(smallest, min(size, math.ceil(left / (2 * workers)))))
