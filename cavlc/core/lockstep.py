@@ -411,7 +411,11 @@ class _Lockstep:
         )
         self.active[i] = False
         self.end_step[i] = self.step
-        for where in self.run_solvers[i]:  # a finished run's solvers are not needed any more
+        self._free(i)
+
+    def _free(self, i: int) -> None:
+        """Drop run ``i``'s PIQP solvers (it is finished or given up)."""
+        for where in self.run_solvers[i]:
             self.pool.pop(where, None)
         self.run_solvers[i] = []
 
@@ -956,8 +960,7 @@ class _Lockstep:
             self.active[gone] = False
             self.given_up[gone] = True
             for i in gone.tolist():
-                for where in self.run_solvers[i]:
-                    self.pool.pop(where, None)
+                self._free(i)
             keep = np.flatnonzero(~failed)
             idx, plan = idx[keep], _take_plans(plan, keep)
             near = {r: _take_sols(s, keep) for r, s in near.items()}

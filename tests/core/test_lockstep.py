@@ -179,3 +179,13 @@ def test_lockstep_matches_the_single_run_loop_for_any_traffic(
         assert events(ref) == events(got)
         same_trace(ref, got, TRACE_ATOL)
         assert set(got.trace_columns()["role"]) == {"TCAV", *ROLES}
+
+
+def test_finished_runs_free_their_solvers() -> None:
+    from cavlc.core.lockstep import _Lockstep
+
+    batch = _Lockstep([tight_gap("active"), tight_gap("inactive"), squeeze(-9.0, 13.0)], None)
+    results = batch.run()
+    assert results[2] is None and all(r is not None for r in results[:2])  # the squeezed run was given up
+    assert batch.pool == {} and all(keys == [] for keys in batch.run_solvers)
+    assert len(batch.structure_ids) >= 4  # the near and far structures were set up
