@@ -52,7 +52,7 @@ IN_FLIGHT_PER_WORKER = 2
 #: What a pool worker imports before its first sample: the closed loop, and the solvers it builds for
 #: every run (``QPSolver`` imports qpsolvers, which imports every installed backend). The fork server
 #: imports them once; spawned workers each imported them again, the first batch paying the solvers'.
-WORKER_PRELOAD = ("cavlc.experiments.worker", "qpsolvers", "piqp")
+WORKER_PRELOAD = ("cavlc.experiments.worker", "piqp")
 
 
 class Progress(Protocol):
