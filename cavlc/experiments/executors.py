@@ -194,7 +194,8 @@ def run_sweep(
     todo = np.asarray(missing(plan, done), dtype=np.int64)
     skipped = plan.n_samples - len(todo)
     size = batch_size or batch_size_for(len(todo), workers)
-    if batch_size is None and pooled:
+    if batch_size is None and (pooled or scheduler is not None):
+        # a Dask cluster's worker count is not known before connecting: sized as for ``workers`` local ones
         sizes = tapered_sizes(len(todo), size, workers)
     else:
         sizes = [min(size, len(todo) - i) for i in range(0, len(todo), size)]
