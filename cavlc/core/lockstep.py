@@ -9,12 +9,15 @@ to PIQP. The per-run work of :mod:`cavlc.core.loop` (dozens of small numpy
 calls per QP) is thereby shared by up to ``width`` runs.
 
 It is the same closed loop (Figure 4; see :mod:`cavlc.core.loop` for the
-algorithm) and gives the same :class:`~cavlc.core.loop.RunResult` (outcomes,
-events, trace), except for floating-point rounding: matrix-vector products
-are computed by :func:`rowdot` (``einsum``, not BLAS), so that a run's numbers do not depend
-on which other runs share its batch (a run gives the same result, bit for
-bit, whatever ``width`` and whatever its neighbours; tested). The tests
-compare both engines run by run.
+algorithm) and gives the same :class:`~cavlc.core.loop.RunResult`: the same
+outcomes and events, the trace to the solver's precision (the engines round
+differently, and PIQP turns a last-bit difference in its data into one of
+its own precision). A run's numbers do not depend on which other runs share
+its batch (bit for bit, whatever ``width`` and its neighbours; tested), for
+two reasons: matrix-vector products are computed by :func:`rowdot`
+(``einsum``; BLAS rounds a row differently with the number of rows), and
+each run has its own PIQP solver per QP structure, as in the single-run
+loop (a PIQP solver's result depends on what it solved before).
 
 Not done in lockstep, and then left to :func:`~cavlc.core.loop.run_scenario`
 (which gives that run's result exactly):
