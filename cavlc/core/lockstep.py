@@ -503,7 +503,8 @@ class _Lockstep:
         xs = x[:, None] + self._distance(col_v, col_a, self.t_np)
         vs = np.maximum(col_v + col_a * self.t_np, 0.0)
         plans = _Plans(has_path, x, y, L, self.y_target[idx], tan, c2, c3, a.copy(), window_ok | straight, xs, xs, vs)
-        plans.y = np.where(has_path[:, None], self._y_at(plans, xs), y[:, None])
+        with np.errstate(invalid="ignore", over="ignore"):  # rows without a path have no coefficients
+            plans.y = np.where(has_path[:, None], self._y_at(plans, xs), y[:, None])
         if standing.any():
             still = self._hold(idx[standing], np.zeros(int(standing.sum())))
             plans.x[standing], plans.v[standing] = still.x, still.v

@@ -23,7 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_loop import squeeze, tight_gap
 
-from cavlc.config import ROLES, Scenario, SolverConfig, Traffic
+from cavlc.config import ROLES, CavStart, Controller, Scenario, SolverConfig, Timing, Traffic
 from cavlc.core.lockstep import SolveStats, run_lockstep
 from cavlc.core.loop import RunResult, run_scenario
 from cavlc.core.qp import QP, QPResult, QPSolver
@@ -189,3 +189,41 @@ def test_finished_runs_free_their_solvers() -> None:
     assert results[2] is None and all(r is not None for r in results[:2])  # the squeezed run was given up
     assert batch.pool == {} and all(keys == [] for keys in batch.run_solvers)
     assert len(batch.structure_ids) >= 4  # the near and far structures were set up
+
+
+CONTROLLERS = {
+    "fixed TCAV acceleration": Controller(tcav_accel_mps2=1.0),
+    "paper's velocity rows": Controller(reachable_velocity_rows=False),
+    "jerk as printed": Controller(jerk_from_applied_input=False),
+    "later lanes at traffic speed": Controller(later_lane_speeds="traffic"),
+    "no abort": Controller(abort_on_infeasible=False),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_lockstep_follows_every_controller_setting(name: str) -> None:
+    runs = [
+        replace(scenario(2, coop, seed=s), controller=CONTROLLERS[name])
+        for s, coop in ((1, "active"), (2, "inactive"), (3, ["active", "inactive", "inactive", "active"]))
+    ]
+    runs.append(replace(tight_gap("inactive"), controller=CONTROLLERS[name]))
+    for sc, got in zip(runs, run_lockstep(runs), strict=True):
+        ref = run_scenario(sc)
+        same_outcomes(ref, got, REL)
+        assert events(ref) == events(got), name
+        same_trace(ref, got, TRACE_ATOL)
+
+
+def test_lockstep_time_limit_and_a_standing_tcav() -> None:
+    short = replace(tight_gap("inactive"), timing=Timing(max_time_s=1.0))  # stops while waiting
+    mid = replace(scenario(2, "active", seed=5), timing=Timing(max_time_s=4.0))  # stops in the second lane change
+    standing = replace(tight_gap("active"), cav=CavStart(speed_mps=0.0))
+    runs = [short, mid, standing]
+    got = run_lockstep(runs)
+    for sc, g in zip(runs, got, strict=True):
+        ref = run_scenario(sc)
+        same_outcomes(ref, g, REL)
+        assert events(ref) == events(g)
+        same_trace(ref, g, TRACE_ATOL)
+    reasons = [o.reason for r in got[:2] for o in r.outcomes]
+    assert any("time limit" in why for why in reasons)
