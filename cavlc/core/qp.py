@@ -98,15 +98,18 @@ class QPResult:
 def constraint_residual(qp: QP, x: FloatArray) -> float:
     """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` (0 when all hold; NaN if any term is NaN)."""
     # ufunc reductions directly: this runs once per QP, and np.max's wrappers cost more than the work
-    terms = [0.0]
+    worst = 0.0
+    nan = False
     if qp.G is not None and qp.h is not None and qp.G.shape[0] > 0:
-        terms.append(float(_max(qp.G @ x - qp.h)))
+        t = float(_max(qp.G @ x - qp.h))
+        nan, worst = t != t, max(worst, t)
     if qp.lb is not None:
-        terms.append(float(_max(qp.lb - x)))
+        t = float(_max(qp.lb - x))
+        nan, worst = nan or t != t, max(worst, t)
     if qp.ub is not None:
-        terms.append(float(_max(x - qp.ub)))
-    worst = max(terms)
-    return math.nan if any(math.isnan(t) for t in terms) else worst
+        t = float(_max(x - qp.ub))
+        nan, worst = nan or t != t, max(worst, t)
+    return math.nan if nan else worst
 
 
 def validate(qp: QP, matrices: bool = True) -> str | None:
@@ -141,19 +144,22 @@ def validate(qp: QP, matrices: bool = True) -> str | None:
     return None
 
 
-def _vectors_ok(qp: QP, n: int, m: int) -> bool:
+def _vectors_ok(qp: QP, n: int, m: int, bounds: bool = True) -> bool:
     """The quick check for a QP of a known structure (``P`` and ``G`` already validated):
     ``q``, ``h``, ``lb``, ``ub`` have the structure's shapes, ``q`` is finite and none is NaN.
 
     ``False`` only means "run :func:`validate`", which says what is wrong. Sums
     stand in for elementwise tests: a NaN anywhere makes the sum NaN (a false
     alarm from ``inf - inf`` or an overflow only costs the full check).
+    ``bounds=False`` leaves ``lb``/``ub`` out (already checked: the same arrays as before).
     """
     q, h, lb, ub = qp.q, qp.h, qp.lb, qp.ub
     if q.shape != (n,) or not math.isfinite(_sum(q)):
         return False
     if m and (h is None or h.shape != (m,) or math.isnan(_sum(h))):
         return False
+    if not bounds:
+        return True
     return (lb is None or (lb.shape == (n,) and not math.isnan(_sum(lb)))) and (
         ub is None or (ub.shape == (n,) and not math.isnan(_sum(ub)))
     )
@@ -290,13 +296,13 @@ class NativePiqp:
         cached = self._solvers.get(key) if key is not None else None
         n, m = qp.n, qp.m
         known = cached is not None and cached.shape == (n, m)
-        if not (known and _vectors_ok(qp, n, m)):
+        # bounds of a known structure already checked, if these are the same read-only arrays (the MPC
+        # shares them per structure): their NaN check is not repeated either
+        same_bounds = known and cached is not None and cached.has_bounds(qp.lb, qp.ub)
+        if not (known and _vectors_ok(qp, n, m, bounds=not same_bounds)):
             problem_error = validate(qp, matrices=not known)
             if problem_error is not None:
                 return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
-        # bounds of a known structure already checked, if these are the same read-only arrays (the MPC
-        # shares them per structure)
-        same_bounds = known and cached is not None and cached.has_bounds(qp.lb, qp.ub)
         if not same_bounds and _bounds_conflict(qp, self.tolerance):
             return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
         t0 = time.perf_counter()
