@@ -75,6 +75,7 @@ import sys
 import tempfile
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -1174,6 +1175,23 @@ def main() -> None:
     def section(name: str, t_start: float) -> None:
         sections[name] = time.perf_counter() - t_start
 
+    def timed(name: str, work: Callable[[], Figures | tuple[Figures, Any]]) -> None:
+        """Run one benchmark: its figures, its details (if it returns some) and its wall time."""
+        t = time.perf_counter()
+        out = work()
+        fig, extra = out if isinstance(out, tuple) else (out, None)
+        figures.update(fig)
+        if extra is not None:
+            details[name] = extra
+        section(name, t)
+
+    def dask_against_one_worker() -> Figures:
+        one = figures.get("throughput_1_worker_s")
+        if one is None:  # without throughput(): its in-process baseline, once
+            with tempfile.TemporaryDirectory() as tmp:
+                one = run_sweep(_throughput_plan(args.quick), Path(tmp) / "w1", workers=1).wall_time_s
+        return dask_scaling(args.quick, one)
+
     if "overhead" in only or "solvers" in only:
         t = time.perf_counter()
         cases = closed_loop_cases(args.quick)
@@ -1183,49 +1201,20 @@ def main() -> None:
         figures.update(overhead_lockstep_floor(cases))
         section("overhead", t)
         if "solvers" in only:
-            t = time.perf_counter()
-            fig, details["solvers"] = solvers(qps[::4] if args.quick else qps)
-            figures.update(fig)
-            section("solvers", t)
-    if "cvxpy" in only:
-        t = time.perf_counter()
-        fig, details["cvxpy"] = cvxpy_speedup(args.quick)
-        figures.update(fig)
-        section("cvxpy", t)
-    if "startup" in only:
-        t = time.perf_counter()
-        figures.update(startup())
-        section("startup", t)
-    if "throughput" in only:
-        t = time.perf_counter()
-        figures.update(throughput(args.quick))
-        section("throughput", t)
-    if "dask" in only:
-        t = time.perf_counter()
-        one = figures.get("throughput_1_worker_s")
-        if one is None:  # without throughput(): its in-process baseline, once
-            with tempfile.TemporaryDirectory() as tmp:
-                one = run_sweep(_throughput_plan(args.quick), Path(tmp) / "w1", workers=1).wall_time_s
-        figures.update(dask_scaling(args.quick, one))
-        section("dask", t)
-    if "memory" in only:
-        t = time.perf_counter()
-        figures.update(memory(args.quick))
-        section("memory", t)
-    if "scaling" in only:
-        t = time.perf_counter()
-        fig, details["scaling"] = scaling(args.quick)
-        figures.update(fig)
-        section("scaling", t)
-    if "recording" in only:
-        t = time.perf_counter()
-        fig, details["recording"] = recording_ratio(3 if args.quick else 15)
-        figures.update(fig)
-        section("recording", t)
-    if "fig7" in only:
-        t = time.perf_counter()
-        figures.update(fig7_full_seconds(args.quick, figures.get("worker_scaling_2")))
-        section("fig7", t)
+            timed("solvers", lambda: solvers(qps[::4] if args.quick else qps))
+    steps: dict[str, Callable[[], Figures | tuple[Figures, Any]]] = {
+        "cvxpy": lambda: cvxpy_speedup(args.quick),
+        "startup": startup,
+        "throughput": lambda: throughput(args.quick),
+        "dask": dask_against_one_worker,
+        "memory": lambda: memory(args.quick),
+        "scaling": lambda: scaling(args.quick),
+        "recording": lambda: recording_ratio(3 if args.quick else 15),
+        "fig7": lambda: fig7_full_seconds(args.quick, figures.get("worker_scaling_2")),
+    }
+    for name, work in steps.items():  # in the order of BENCHMARKS
+        if name in only:
+            timed(name, work)
 
     figures["benchmark_wall_s"] = time.perf_counter() - t0
     print(

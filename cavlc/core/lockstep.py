@@ -272,7 +272,6 @@ class _Lockstep:
         self.c_lane = np.zeros(B, dtype=np.int64)
         self.c_ids = np.empty((B, 5), dtype=object)  # TCAV, then ROLES
         self.c_ids[:, 0] = [s.cav.id for s in scenarios]
-        self.profiles: list[list[CooperationProfile]] = [[] for _ in range(B)]
         self.profile_table: list[CooperationProfile] = []  # the distinct profiles of the batch
         self.profile_codes: dict[CooperationProfile, int] = {}
         self.p_index = np.zeros((B, 4), dtype=np.int64)  # run, role -> index in profile_table
@@ -291,7 +290,6 @@ class _Lockstep:
         self.active = np.ones(B, dtype=bool)
         self.given_up = np.zeros(B, dtype=bool)
         self.end_step = np.zeros(B, dtype=np.int64)
-        self.last_lc = np.zeros(B, dtype=np.int64)
         self._blocks: list[dict[str, NDArray[Any]]] = []  # trace rows, appended in each run's order
         self._bounds: dict[tuple[object, float, float, bool], tuple[FloatArray, FloatArray, bool]] = {}
 
@@ -323,8 +321,7 @@ class _Lockstep:
             self.cx[i, r], self.cv[i, r] = c.x_m, c.v_mps
             self.c_ids[i, r + 1] = c.id
             self.p_dmax[i, r], self.p_amax[i, r] = c.profile.d_max_mps2, c.profile.a_max_mps2
-        self.profiles[i] = [placed[role].profile for role in ROLES]
-        for r, prof in enumerate(self.profiles[i]):
+        for r, prof in enumerate(placed[role].profile for role in ROLES):
             if prof not in self.profile_codes:
                 self.profile_codes[prof] = len(self.profile_table)
                 self.profile_table.append(prof)
@@ -378,7 +375,6 @@ class _Lockstep:
         out.qp_solved, out.qp_failed = int(self.qp_solved[i]), int(self.qp_failed[i])
         out.relaxations, out.fallbacks = int(self.relaxations[i]), int(self.fallbacks[i])
         out.max_abs_jerk_mps3, out.tcav_max_abs_jerk_mps3 = float(self.jerk_chdv[i]), float(self.jerk_tcav[i])
-        self.last_lc[i] = j
         sc = self.scs[i]
         if out.status == "completed" and j + 1 < len(sc.lane_changes):
             self.origin[i] = sc.lane_changes[j].target_lane
