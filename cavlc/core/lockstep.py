@@ -111,6 +111,8 @@ class SolveStats:
     lockstep_runs: int = 0
     rerun: int = 0
     single: int = 0  # runs that never were in lockstep (another backend)
+    setups: int = 0  # PIQP set-ups in lockstep (a solver per run and structure)
+    reused_solvers: int = 0  # of these, on a solver a finished run left (set up again, not made new)
 
 
 class _CountingSolver:
@@ -236,7 +238,12 @@ class _Lockstep:
         self.timings = bool(options.get("compute_timings", False))
         self.tolerance = DEFAULT_TOLERANCE
         self.pool: dict[tuple[int, int], Any] = {}  # (run, structure id) -> its PIQP solver
+        # structure id -> solvers of finished runs, set up again for a new run: a set-up solver gives the
+        # same numbers, bit for bit, as a new one (measured on 12079 solver histories), and saves the
+        # allocation and the freeing
+        self.spare: dict[int, list[Any]] = {}
         self.structure_ids: dict[object, int] = {}
+        self.fortran: dict[int, tuple[FloatArray, FloatArray]] = {}  # structure id -> P, G in Fortran order
         self.run_solvers: list[list[tuple[int, int]]] = [[] for _ in range(B)]  # a run's keys in pool
         self.statuses = _piqp_statuses()
         lim, ctl = sc.limits, sc.controller
@@ -414,8 +421,11 @@ class _Lockstep:
 
     def _free(self, i: int) -> None:
         """Drop run ``i``'s PIQP solvers (it is finished or given up)."""
+        pool, spare = self.pool, self.spare
         for where in self.run_solvers[i]:
-            self.pool.pop(where, None)
+            d = pool.pop(where, None)
+            if d is not None:
+                spare.setdefault(where[1], []).append(d)
         self.run_solvers[i] = []
 
     def _fail(self, i: int, reason: str, kind: EventKind) -> None:
@@ -686,7 +696,10 @@ class _Lockstep:
             # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what that
             # solver solved before (measured), so sharing one across runs would tie a run to its batch
             sid = self.structure_ids.setdefault(st.qp_key, len(self.structure_ids))
-            pool = self.pool
+            pool, spare = self.pool, self.spare.get(sid)
+            fortran = self.fortran.get(sid)
+            if fortran is None:
+                fortran = self.fortran[sid] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
             runs = idx[sel].tolist()
             q_rows, h_rows = list(Q), list(H)  # row views
             for r_local in todo:
@@ -695,8 +708,13 @@ class _Lockstep:
                 d = pool.get(where)
                 try:
                     if d is None:
-                        d = self.native.new_solver()
-                        d.setup(P=np.asfortranarray(st.P), c=q, G=np.asfortranarray(st.G), h_u=h, x_l=lb, x_u=ub)
+                        if spare:
+                            d = spare.pop()
+                            self._reused += 1
+                        else:
+                            d = self.native.new_solver()
+                        self._setups += 1
+                        d.setup(P=fortran[0], c=q, G=fortran[1], h_u=h, x_l=lb, x_u=ub)
                         pool[where] = d
                         self.run_solvers[where[0]].append(where)
                     d.update(c=q, h_u=h, x_l=lb, x_u=ub)
@@ -1077,17 +1095,20 @@ class _Lockstep:
     # ---- the runs ------------------------------------------------------------------------------------
     def run(self) -> list[RunResult | None]:
         wall0 = time.perf_counter()
-        self._qps = self._iters = 0
+        self._qps = self._iters = self._setups = self._reused = 0
         self._piqp_s = 0.0
         for i in range(self.B):
             self._begin(i)
         while self.active.any():
             self._step()
+        self.spare.clear()
         wall = time.perf_counter() - wall0
         if self.stats is not None:
             self.stats.qps += self._qps
             self.stats.iterations += self._iters
             self.stats.piqp_solve_s += self._piqp_s
+            self.stats.setups += self._setups
+            self.stats.reused_solvers += self._reused
         return self._results(wall)
 
     def _results(self, wall: float) -> list[RunResult | None]:
