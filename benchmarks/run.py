@@ -212,7 +212,6 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
         "overhead_lockstep_piqp_solve_us_per_qp": stats.piqp_solve_s / stats.qps * 1e6,
         "overhead_lockstep_qps": float(stats.qps),
         "overhead_lockstep_reruns": float(stats.rerun),
-        "overhead_lockstep_reused_solvers": float(stats.reused_solvers),
         "overhead_lockstep_width": float(DEFAULT_WIDTH),
         "overhead_ratio_single_run": total / piqp_solve,
         "overhead_ratio_vs_piqp_run_time": total / piqp_run,
@@ -226,8 +225,8 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
         f"overhead: {len(cases)} closed-loop runs. In lockstep (sweeps, width {DEFAULT_WIDTH}): {stats.qps} QPs, "
         f"{fig['overhead_lockstep_us_per_qp']:.1f} us per QP against PIQP's own solve_time "
         f"{fig['overhead_lockstep_piqp_solve_us_per_qp']:.1f} us: ratio {fig['overhead_ratio']:.2f}x (target <= 1.5x; "
-        f"{stats.rerun} run(s) given up and run again; {stats.setups} set-ups, {stats.reused_solvers} of them on "
-        f"solvers of finished runs). One run at a time (cavlc run): {count} QPs, "
+        f"{stats.rerun} run(s) given up and run again; {stats.setups} PIQP set-ups). "
+        f"One run at a time (cavlc run): {count} QPs, "
         f"{fig['overhead_loop_us_per_qp']:.0f} us per QP against {fig['overhead_piqp_solve_us_per_qp']:.1f} us: "
         f"{fig['overhead_ratio_single_run']:.1f}x (vs PIQP run_time {fig['overhead_ratio_vs_piqp_run_time']:.1f}x, "
         f"vs NativePiqp.solve wall {fig['overhead_ratio_vs_native_solve_wall']:.1f}x)"
@@ -281,12 +280,11 @@ def overhead_lockstep_floor(cases: list[Scenario]) -> Figures:
         solve_s = 0.0
         t0 = time.perf_counter()
         for sid, what, kw in calls:
-            if what == "setup":  # on a new solver, or again on one a finished run left (as the engine does)
-                d = solvers.get(sid)
-                if d is None:
-                    d = solvers[sid] = piqp.DenseSolver()
-                    d.settings.compute_timings = True
+            if what == "setup":
+                d = piqp.DenseSolver()
+                d.settings.compute_timings = True
                 d.setup(**(kw or {}))
+                solvers[sid] = d
             elif what == "update":
                 solvers[sid].update(**(kw or {}))
             else:

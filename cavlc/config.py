@@ -199,7 +199,8 @@ class Controller:
     # clip velocity rows to the speeds the input range can reach from the current state (no
     # infeasibility from the current speed alone); False: the paper's rows as printed
     reachable_velocity_rows: bool = True
-    # the jerk term also penalises the step from the input applied last step; False: eq. 12 as printed
+    # the jerk term also penalises the step from the input applied last step (0 at a CHDV's first step:
+    # it cruised before); False: eq. 12 as printed
     jerk_from_applied_input: bool = True
 
 

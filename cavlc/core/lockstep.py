@@ -112,7 +112,6 @@ class SolveStats:
     rerun: int = 0
     single: int = 0  # runs that never were in lockstep (another backend)
     setups: int = 0  # PIQP set-ups in lockstep (a solver per run and structure)
-    reused_solvers: int = 0  # of these, on a solver a finished run left (set up again, not made new)
 
 
 class _CountingSolver:
@@ -238,10 +237,6 @@ class _Lockstep:
         self.timings = bool(options.get("compute_timings", False))
         self.tolerance = DEFAULT_TOLERANCE
         self.pool: dict[tuple[int, int], Any] = {}  # (run, structure id) -> its PIQP solver
-        # structure id -> solvers of finished runs, set up again for a new run: a set-up solver gives the
-        # same numbers, bit for bit, as a new one (measured on 12079 solver histories), and saves the
-        # allocation and the freeing
-        self.spare: dict[int, list[Any]] = {}
         self.structure_ids: dict[object, int] = {}
         self.fortran: dict[int, tuple[FloatArray, FloatArray]] = {}  # structure id -> P, G in Fortran order
         self.run_solvers: list[list[tuple[int, int]]] = [[] for _ in range(B)]  # a run's keys in pool
@@ -275,7 +270,7 @@ class _Lockstep:
         self.has_path = np.zeros(B, dtype=bool)
         self.cx = np.zeros((B, 4))  # CHDVs, ROLES order
         self.cv = np.zeros((B, 4))
-        self.c_aprev = np.full((B, 4), math.nan)
+        self.c_aprev = np.zeros((B, 4))  # the input applied last step; 0 before a lane change (cruising)
         self.c_lane = np.zeros(B, dtype=np.int64)
         self.c_ids = np.empty((B, 5), dtype=object)  # TCAV, then ROLES
         self.c_ids[:, 0] = [s.cav.id for s in scenarios]
@@ -333,7 +328,7 @@ class _Lockstep:
                 self.profile_codes[prof] = len(self.profile_table)
                 self.profile_table.append(prof)
             self.p_index[i, r] = self.profile_codes[prof]
-        self.c_aprev[i] = math.nan
+        self.c_aprev[i] = 0.0
         self.c_lane[i] = lc.target_lane
         self.y_target[i] = lc.target_lane * self.lane_w
         self.y_origin[i] = self.origin[i] * self.lane_w
@@ -421,11 +416,8 @@ class _Lockstep:
 
     def _free(self, i: int) -> None:
         """Drop run ``i``'s PIQP solvers (it is finished or given up)."""
-        pool, spare = self.pool, self.spare
         for where in self.run_solvers[i]:
-            d = pool.pop(where, None)
-            if d is not None:
-                spare.setdefault(where[1], []).append(d)
+            self.pool.pop(where, None)
         self.run_solvers[i] = []
 
     def _fail(self, i: int, reason: str, kind: EventKind) -> None:
@@ -649,17 +641,16 @@ class _Lockstep:
         """Solve the QPs of ``pb``'s runs ``rows`` (positions in ``pb.idx``) at relaxation ``level``.
 
         Returns ``x`` (len(rows), n_max), which runs are solved, and the result of each run that is not
-        (by position in ``rows``). The runs are grouped by profile and by whether an applied input is
-        known: one QP structure and one ``lb``/``ub`` per group.
+        (by position in ``rows``). The runs are grouped by profile: one QP structure and one ``lb``/``ub``
+        per group.
         """
         mpc, Nc, Np = self.mpc, self.Nc, self.Np
         idx = pb.idx[rows]
         x0 = pb.x0[rows]
         q_u = rowdot(mpc.W0, x0) - rowdot(mpc.Wx, pb.x_track[rows]) - rowdot(mpc.Wv, pb.v_track[rows])
-        u_prev = self.c_aprev[idx, pb.role]
-        applied = ~np.isnan(u_prev) if (self.sc0.controller.jerk_from_applied_input and mpc.w_jerk > 0.0) else None
-        if applied is not None and applied.any():
-            q_u[applied, 0] -= 2.0 * mpc.w_jerk * u_prev[applied]
+        applied = self.sc0.controller.jerk_from_applied_input and mpc.w_jerk > 0.0  # the (u_1 - u_prev)^2 term
+        if applied:
+            q_u[:, 0] -= 2.0 * mpc.w_jerk * self.c_aprev[idx, pb.role]
         parts = [pb.pos_bound[rows], pb.vel_bound[rows]]
         lane, sec = pb.lane_bound is not None, pb.secondary is not None
         if pb.lane_bound is not None:
@@ -671,16 +662,14 @@ class _Lockstep:
         X = np.full((len(rows), Nc + Np + npos), np.nan)
         solved = np.zeros(len(rows), dtype=bool)
         failed: dict[int, QPResult] = {}
-        code = self.p_index[idx, pb.role] * 2
-        if applied is not None:
-            code = code + applied
+        code = self.p_index[idx, pb.role]
         M_h: FloatArray | None = None
         timings, statuses, tol = self.timings, self.statuses, self.tolerance
         for c in np.unique(code).tolist():
             sel = np.flatnonzero(code == c)
-            prof = self.profile_table[c // 2]
+            prof = self.profile_table[c]
             nv = Np if level >= 1 else (Nc if prof.velocity == "soft" else 0)
-            st = mpc._structure(pb.side, nv, npos, prof.slack_weight, lane, sec, bool(c % 2))
+            st = mpc._structure(pb.side, nv, npos, prof.slack_weight, lane, sec, applied)
             if M_h is None:  # the free-motion rows and signs are the same for every structure of this role
                 M_h = st.sign * (bounds - rowdot(st.M, x0))
             lb, ub, conflict = self._bounds_for(st, prof, level >= 2)
@@ -696,7 +685,7 @@ class _Lockstep:
             # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what that
             # solver solved before (measured), so sharing one across runs would tie a run to its batch
             sid = self.structure_ids.setdefault(st.qp_key, len(self.structure_ids))
-            pool, spare = self.pool, self.spare.get(sid)
+            pool = self.pool
             fortran = self.fortran.get(sid)
             if fortran is None:
                 fortran = self.fortran[sid] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
@@ -708,11 +697,7 @@ class _Lockstep:
                 d = pool.get(where)
                 try:
                     if d is None:
-                        if spare:
-                            d = spare.pop()
-                            self._reused += 1
-                        else:
-                            d = self.native.new_solver()
+                        d = self.native.new_solver()
                         self._setups += 1
                         d.setup(P=fortran[0], c=q, G=fortran[1], h_u=h, x_l=lb, x_u=ub)
                         pool[where] = d
@@ -1021,7 +1006,7 @@ class _Lockstep:
         v = self.v[idx]
         tcav_a = np.maximum(plans.accel, -v / tau)
         u = np.stack([sols[r].U[:, 0] for r in range(4)], axis=1)  # (k, 4)
-        prev = np.where(np.isnan(self.c_aprev[idx]), u, self.c_aprev[idx])
+        prev = self.c_aprev[idx]
         phase = _PHASES[self.phase[idx]]
         lane = self.c_lane[idx]
         tcav_jerk = (tcav_a - self.tcav_a_prev[idx]) / tau
@@ -1095,20 +1080,18 @@ class _Lockstep:
     # ---- the runs ------------------------------------------------------------------------------------
     def run(self) -> list[RunResult | None]:
         wall0 = time.perf_counter()
-        self._qps = self._iters = self._setups = self._reused = 0
+        self._qps = self._iters = self._setups = 0
         self._piqp_s = 0.0
         for i in range(self.B):
             self._begin(i)
         while self.active.any():
             self._step()
-        self.spare.clear()
         wall = time.perf_counter() - wall0
         if self.stats is not None:
             self.stats.qps += self._qps
             self.stats.iterations += self._iters
             self.stats.piqp_solve_s += self._piqp_s
             self.stats.setups += self._setups
-            self.stats.reused_solvers += self._reused
         return self._results(wall)
 
     def _results(self, wall: float) -> list[RunResult | None]:

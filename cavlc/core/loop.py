@@ -288,7 +288,9 @@ class _Chdv:
     profile: CooperationProfile
     x: float
     v: float
-    a_prev: float = math.nan
+    # the input applied last step [m/s^2]; before its lane change a CHDV cruises at its initial speed (0),
+    # as the TCAV does: its first step's jerk (trace, MPC jerk term) is counted from 0
+    a_prev: float = 0.0
 
     @property
     def state(self) -> FloatArray:
@@ -432,9 +434,7 @@ class _Run:
 
     def _applied_input(self, c: _Chdv) -> float | None:
         """The input applied last step, for the MPC's jerk term (``controller.jerk_from_applied_input``)."""
-        if self.sc.controller.jerk_from_applied_input and not math.isnan(c.a_prev):
-            return c.a_prev
-        return None
+        return c.a_prev if self.sc.controller.jerk_from_applied_input else None
 
     def _solve_near(
         self,
@@ -580,7 +580,7 @@ class _Run:
         for role in ROLES:
             c, s = chdvs[role], sols[role]
             a = float(s.U[0])
-            prev = a if math.isnan(c.a_prev) else c.a_prev
+            prev = c.a_prev
             y = lane_center_y_m(self.sc, c.lane)
             rows.append(
                 VehicleRow(

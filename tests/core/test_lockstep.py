@@ -129,10 +129,7 @@ def test_lockstep_gives_the_single_run_loops_results() -> None:
 
 def test_a_run_does_not_depend_on_its_batch() -> None:
     runs = mixed()
-    stats = SolveStats()
-    together = run_lockstep(runs, stats=stats)
-    # solvers finished runs left were set up again for others: alone, a run never gets one
-    assert 0 < stats.reused_solvers < stats.setups
+    together = run_lockstep(runs)
     alone = [run_lockstep([sc])[0] for sc in runs]
     order = list(range(len(runs)))
     random.Random(1).shuffle(order)
@@ -190,7 +187,7 @@ def test_finished_runs_free_their_solvers() -> None:
     batch = _Lockstep([tight_gap("active"), tight_gap("inactive"), squeeze(-9.0, 13.0)], None)
     results = batch.run()
     assert results[2] is None and all(r is not None for r in results[:2])  # the squeezed run was given up
-    assert batch.pool == {} and batch.spare == {} and all(keys == [] for keys in batch.run_solvers)
+    assert batch.pool == {} and all(keys == [] for keys in batch.run_solvers)
     assert len(batch.structure_ids) >= 4  # the near and far structures were set up
 
 

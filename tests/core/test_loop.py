@@ -312,3 +312,42 @@ def test_other_backends_run_the_same_loop(backend: str) -> None:
     xa, xb = a.trace_columns()["x"], b.trace_columns()["x"]
     if xa.shape == xb.shape:
         np.testing.assert_allclose(xa, xb, atol=1e-3)
+
+
+class _Recording:
+    """The scenario's own solver, keeping every QP it is given."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.inner = QPSolver(sc.solver.backend, sc.solver.options_dict())
+        self.qps: list[QP] = []
+
+    def solve(self, qp: QP) -> QPResult:
+        self.qps.append(qp)
+        return self.inner.solve(qp)
+
+
+def test_jerk_is_counted_from_cruising_before_a_lane_change() -> None:
+    """Every vehicle cruises (a = 0) before its lane change: its first row's jerk is a / tau, then the steps."""
+    sc = scenario(2, "active", seed=4)  # a sequence: the second lane change's CHDVs start anew
+    cols = run_scenario(sc).trace_columns()
+    tau = sc.timing.step_s
+    vehicles = set(cols["vehicle"].tolist())
+    assert len(vehicles) == 9  # the TCAV and 4 CHDVs per lane change
+    for vehicle in vehicles:
+        a, jerk = series(cols, vehicle, "a"), series(cols, vehicle, "jerk")
+        assert len(a) > 1 and a[0] != 0.0
+        np.testing.assert_allclose(jerk, np.diff(a, prepend=0.0) / tau, rtol=0.0, atol=1e-9, err_msg=vehicle)
+
+
+@pytest.mark.parametrize("from_applied", [True, False])
+def test_every_chdv_qp_has_the_jerk_term_from_the_last_input(from_applied: bool) -> None:
+    """``jerk_from_applied_input``: every CHDV QP, the first step's too (from 0), holds ``w_jerk (u_1 - u_prev)^2``."""
+    from cavlc.core.mpc import ChdvMpc
+
+    sc = replace(tight_gap("active"), controller=Controller(jerk_from_applied_input=from_applied))
+    solver = _Recording(sc)
+    run_scenario(sc, solver=solver)
+    mpc = ChdvMpc(sc)
+    expected = mpc.Huu[0, 0] + (2.0 * mpc.w_jerk if from_applied else 0.0)
+    assert solver.qps and mpc.w_jerk > 0.0
+    assert all(qp.P[0, 0] == expected for qp in solver.qps)
