@@ -236,10 +236,10 @@ class _Lockstep:
         self.native = NativePiqp(options)  # validates the settings; makes the solvers
         self.timings = bool(options.get("compute_timings", False))
         self.tolerance = DEFAULT_TOLERANCE
-        self.pool: dict[tuple[int, int], Any] = {}  # (run, structure id) -> its PIQP solver
+        self.solvers: list[list[Any]] = []  # structure id -> run -> its PIQP solver (None: not set up)
         self.structure_ids: dict[object, int] = {}
-        self.fortran: dict[int, tuple[FloatArray, FloatArray]] = {}  # structure id -> P, G in Fortran order
-        self.run_solvers: list[list[tuple[int, int]]] = [[] for _ in range(B)]  # a run's keys in pool
+        self.fortran: list[tuple[FloatArray, FloatArray]] = []  # structure id -> P, G in Fortran order
+        self.run_sids: list[list[int]] = [[] for _ in range(B)]  # the structures a run has a solver of
         self.statuses = _piqp_statuses()
         lim, ctl = sc.limits, sc.controller
         self.a_cap = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
@@ -416,9 +416,9 @@ class _Lockstep:
 
     def _free(self, i: int) -> None:
         """Drop run ``i``'s PIQP solvers (it is finished or given up)."""
-        for where in self.run_solvers[i]:
-            self.pool.pop(where, None)
-        self.run_solvers[i] = []
+        for sid in self.run_sids[i]:
+            self.solvers[sid][i] = None
+        self.run_sids[i] = []
 
     def _fail(self, i: int, reason: str, kind: EventKind) -> None:
         out = self.outcomes[i][-1]
@@ -637,12 +637,12 @@ class _Lockstep:
 
     def _solve_level(
         self, pb: _Problems, rows: IntArray, level: int
-    ) -> tuple[FloatArray, NDArray[np.bool_], dict[int, QPResult]]:
+    ) -> tuple[FloatArray, NDArray[np.bool_], dict[int, tuple[QPStatus, str]]]:
         """Solve the QPs of ``pb``'s runs ``rows`` (positions in ``pb.idx``) at relaxation ``level``.
 
-        Returns ``x`` (len(rows), n_max), which runs are solved, and the result of each run that is not
-        (by position in ``rows``). The runs are grouped by profile: one QP structure and one ``lb``/``ub``
-        per group.
+        Returns ``x`` (len(rows), n_max), which runs are solved, and the status and message of each QP
+        that failed other than as infeasible (by position in ``rows``: the notes of ``ChdvMpc.solve``).
+        The runs are grouped by profile: one QP structure and one ``lb``/``ub`` per group.
         """
         mpc, Nc, Np = self.mpc, self.Nc, self.Np
         idx = pb.idx[rows]
@@ -661,7 +661,7 @@ class _Lockstep:
         npos = Np if level >= 2 else 0
         X = np.full((len(rows), Nc + Np + npos), np.nan)
         solved = np.zeros(len(rows), dtype=bool)
-        failed: dict[int, QPResult] = {}
+        failed: dict[int, tuple[QPStatus, str]] = {}
         code = self.p_index[idx, pb.role]
         M_h: FloatArray | None = None
         timings, statuses, tol = self.timings, self.statuses, self.tolerance
@@ -679,47 +679,41 @@ class _Lockstep:
             H = M_h[sel]
             ok = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
             status: list[QPStatus] = [QPStatus.ERROR] * len(sel)
-            xs: list[Any] = [None] * len(sel)
+            Xs = np.full((len(sel), n), np.nan)
+            errors: dict[int, str] = {}  # a backend's exception, by position in sel
             iters, piqp_s = 0, 0.0
             todo = [] if conflict else np.flatnonzero(ok).tolist()
             # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what that
             # solver solved before (measured), so sharing one across runs would tie a run to its batch
             sid = self.structure_ids.setdefault(st.qp_key, len(self.structure_ids))
-            pool = self.pool
-            fortran = self.fortran.get(sid)
-            if fortran is None:
-                fortran = self.fortran[sid] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
+            if sid == len(self.solvers):
+                self.solvers.append([None] * self.B)
+                self.fortran.append((np.asfortranarray(st.P), np.asfortranarray(st.G)))
+            solvers, (P_f, G_f) = self.solvers[sid], self.fortran[sid]
             runs = idx[sel].tolist()
             q_rows, h_rows = list(Q), list(H)  # row views
             for r_local in todo:
+                run = runs[r_local]
                 q, h = q_rows[r_local], h_rows[r_local]
-                where = (runs[r_local], sid)
-                d = pool.get(where)
+                d = solvers[run]
                 try:
                     if d is None:
-                        d = self.native.new_solver()
+                        d = solvers[run] = self.native.new_solver()
+                        self.run_sids[run].append(sid)
                         self._setups += 1
-                        d.setup(P=fortran[0], c=q, G=fortran[1], h_u=h, x_l=lb, x_u=ub)
-                        pool[where] = d
-                        self.run_solvers[where[0]].append(where)
+                        d.setup(P=P_f, c=q, G=G_f, h_u=h, x_l=lb, x_u=ub)
                     d.update(c=q, h_u=h, x_l=lb, x_u=ub)
                     status[r_local] = statuses.get(d.solve(), QPStatus.ERROR)
                     res = d.result
-                    xs[r_local] = res.x
+                    Xs[r_local] = res.x
                     if timings:  # iterations and PIQP's own time, for benchmarks only
                         info = res.info
                         iters += info.iter
                         piqp_s += info.solve_time
                 except Exception as exc:  # a backend failure is a status
-                    pool.pop(where, None)
-                    xs[r_local] = None
-                    failed[int(sel[r_local])] = QPResult(
-                        None, QPStatus.ERROR, None, 0.0, math.nan, f"{type(exc).__name__}: {exc}"
-                    )
-            Xs = np.full((len(sel), n), np.nan)
-            got = [r for r in todo if xs[r] is not None]
-            if got:
-                Xs[got] = np.array([xs[r] for r in got])
+                    solvers[run] = None
+                    Xs[r_local] = np.nan
+                    errors[r_local] = f"{type(exc).__name__}: {exc}"
             self._qps += len(sel)
             self._iters += iters
             self._piqp_s += piqp_s
@@ -734,25 +728,24 @@ class _Lockstep:
             X[sel[good], :n] = Xs[good]
             X[sel[good], n:] = 0.0  # [U; delta (nv); sigma (npos)]; npos > 0 only at level 2, where nv = Np
             solved[sel[good]] = True
+            if conflict:  # every QP of the group is infeasible ("lb > ub"): nothing to note
+                continue
             for r_local in np.flatnonzero(~good).tolist():
-                r = int(sel[r_local])
-                if r in failed:
-                    continue
                 stat = status[r_local]
-                if conflict:
-                    failed[r] = QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
+                note: tuple[QPStatus, str] | None = None
+                if r_local in errors:
+                    note = (QPStatus.ERROR, errors[r_local])
                 elif not ok[r_local]:
                     qp = QP(P=st.P, q=Q[r_local], G=st.G, h=H[r_local], lb=lb, ub=ub)
-                    failed[r] = QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, validate(qp) or "invalid vectors")
+                    note = (QPStatus.ERROR, validate(qp) or "invalid vectors")
                 elif not finite[r_local]:
-                    bad = QPStatus.NUMERICAL if stat is QPStatus.SOLVED else stat
-                    failed[r] = QPResult(None, bad, None, 0.0, math.nan, "no finite x")
+                    note = (QPStatus.NUMERICAL if stat is QPStatus.SOLVED else stat, "no finite x")
                 elif stat is not QPStatus.SOLVED:
-                    failed[r] = QPResult(None, stat, None, 0.0, float(worst[r_local]))
+                    note = (stat, "")
                 else:
-                    res_v = float(worst[r_local])
-                    message = f"residual {res_v:.3g} above tolerance {tol:.3g}"
-                    failed[r] = QPResult(None, QPStatus.NUMERICAL, None, 0.0, res_v, message)
+                    note = (QPStatus.NUMERICAL, f"residual {float(worst[r_local]):.3g} above tolerance {tol:.3g}")
+                if note[0] is not QPStatus.INFEASIBLE:
+                    failed[int(sel[r_local])] = note
         return X, solved, failed
 
     def _ladder(self, pb: _Problems, first: int, last: int, fallback: bool) -> _Solutions:
@@ -776,9 +769,8 @@ class _Lockstep:
             slack0[done] = X[solved, Nc]
             pending = pending[~solved]
             self.qp_failed[pb.idx[pending]] += 1
-            for r_local, res in failed.items():
-                if res.status not in (QPStatus.SOLVED, QPStatus.INFEASIBLE):
-                    notes.setdefault(int(rows_now[r_local]), []).append((lv, res.status, res.message))
+            for r_local, (status, message) in failed.items():
+                notes.setdefault(int(rows_now[r_local]), []).append((lv, status, message))
         x0 = pb.x0
         if pending.size and fallback:
             self._fallback_inputs(pb, pending, U, level)

@@ -187,7 +187,7 @@ def test_finished_runs_free_their_solvers() -> None:
     batch = _Lockstep([tight_gap("active"), tight_gap("inactive"), squeeze(-9.0, 13.0)], None)
     results = batch.run()
     assert results[2] is None and all(r is not None for r in results[:2])  # the squeezed run was given up
-    assert batch.pool == {} and all(keys == [] for keys in batch.run_solvers)
+    assert all(d is None for runs in batch.solvers for d in runs) and all(sids == [] for sids in batch.run_sids)
     assert len(batch.structure_ids) >= 4  # the near and far structures were set up
 
 
