@@ -98,15 +98,14 @@ def rowdot(A: FloatArray, X: FloatArray) -> FloatArray:
 class SolveStats:
     """What the QP solves of :func:`run_lockstep` cost, for benchmarks.
 
-    ``iterations`` and ``piqp_solve_s`` (PIQP's own ``info.solve_time``) are
-    summed only when the scenarios' solver options set ``compute_timings``.
-    Runs given up and run again by the single-run loop count in ``rerun``;
-    their QPs count twice, in lockstep until given up and again in the
-    single-run loop (both are spent).
+    ``piqp_solve_s`` (PIQP's own ``info.solve_time``) is summed only when
+    the scenarios' solver options set ``compute_timings``. Runs given up
+    and run again by the single-run loop count in ``rerun``; their QPs
+    count twice, in lockstep until given up and again in the single-run
+    loop (both are spent).
     """
 
     qps: int = 0
-    iterations: int = 0
     piqp_solve_s: float = 0.0
     lockstep_runs: int = 0
     rerun: int = 0
@@ -127,7 +126,6 @@ class _CountingSolver:
         self.stats.qps += 1
         current = self.native._current
         if self.timings and current is not None and result.iterations is not None and result.solve_time_s > 0.0:
-            self.stats.iterations += result.iterations
             self.stats.piqp_solve_s += float(current.result.info.solve_time)
         return result
 
@@ -679,9 +677,9 @@ class _Lockstep:
             H = M_h[sel]
             ok = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
             status: list[QPStatus] = [QPStatus.ERROR] * len(sel)
-            Xs = np.full((len(sel), n), np.nan)
+            xs: list[Any] = [None] * len(sel)  # PIQP's x (views into its solver, read before its next solve)
             errors: dict[int, str] = {}  # a backend's exception, by position in sel
-            iters, piqp_s = 0, 0.0
+            piqp_s = 0.0
             todo = [] if conflict else np.flatnonzero(ok).tolist()
             # a solver per run and structure, as in the single-run loop: a PIQP solve depends on what that
             # solver solved before (measured), so sharing one across runs would tie a run to its batch
@@ -705,17 +703,18 @@ class _Lockstep:
                     d.update(c=q, h_u=h, x_l=lb, x_u=ub)
                     status[r_local] = statuses.get(d.solve(), QPStatus.ERROR)
                     res = d.result
-                    Xs[r_local] = res.x
-                    if timings:  # iterations and PIQP's own time, for benchmarks only
-                        info = res.info
-                        iters += info.iter
-                        piqp_s += info.solve_time
+                    xs[r_local] = res.x
+                    if timings:  # PIQP's own time, for benchmarks only
+                        piqp_s += res.info.solve_time
                 except Exception as exc:  # a backend failure is a status
                     solvers[run] = None
-                    Xs[r_local] = np.nan
+                    xs[r_local] = None
                     errors[r_local] = f"{type(exc).__name__}: {exc}"
+            Xs = np.full((len(sel), n), np.nan)
+            got = [r for r in todo if xs[r] is not None]
+            if got:
+                Xs[got] = xs if len(got) == len(sel) else [xs[r] for r in got]
             self._qps += len(sel)
-            self._iters += iters
             self._piqp_s += piqp_s
             # the checks of qp._checked, for the whole group at once
             finite = np.isfinite(np.add.reduce(Xs, axis=1))
@@ -1072,7 +1071,7 @@ class _Lockstep:
     # ---- the runs ------------------------------------------------------------------------------------
     def run(self) -> list[RunResult | None]:
         wall0 = time.perf_counter()
-        self._qps = self._iters = self._setups = 0
+        self._qps = self._setups = 0
         self._piqp_s = 0.0
         for i in range(self.B):
             self._begin(i)
@@ -1081,7 +1080,6 @@ class _Lockstep:
         wall = time.perf_counter() - wall0
         if self.stats is not None:
             self.stats.qps += self._qps
-            self.stats.iterations += self._iters
             self.stats.piqp_solve_s += self._piqp_s
             self.stats.setups += self._setups
         return self._results(wall)
