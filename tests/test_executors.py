@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cavlc.experiments.executors import SpecBatches, batch_size_for, run_sweep, tapered_sizes
-from cavlc.experiments.plan import SweepPlan, plan_sweep
+from cavlc.core.lockstep import DEFAULT_WIDTH
+from cavlc.experiments.executors import SpecBatches, batch_sizes, run_sweep
+from cavlc.experiments.plan import SweepError, SweepPlan, plan_sweep
 from cavlc.scenario import load_scenario
 
 SWEEP = (
@@ -28,22 +30,30 @@ def sweep_plan(tmp_path_factory: pytest.TempPathFactory) -> SweepPlan:
     return plan_sweep(load_scenario(path))
 
 
-@given(n=st.integers(0, 3000), workers=st.integers(1, 16))
-def test_tapered_sizes_cover_every_sample_and_shrink_towards_the_end(n: int, workers: int) -> None:
-    size = batch_size_for(n, workers)
-    sizes = tapered_sizes(n, size, workers)
-    assert sum(sizes) == n
-    assert all(1 <= s <= size for s in sizes)
-    assert sizes == sorted(sizes, reverse=True)  # never grows again
-    assert all(s >= max(1, size // 4) for s in sizes[:-1])  # no needless tiny batches but the remainder
-    if size > 1 and n >= 4 * workers * size:  # much to do: full batches first, the taper only at the end
-        assert sizes[0] == size and sizes[-1] < size
+@given(n=st.integers(0, 20000), workers=st.integers(1, 16))
+def test_batches_are_equal_few_and_a_multiple_of_the_workers(n: int, workers: int) -> None:
+    sizes = batch_sizes(n, workers)
+    assert sum(sizes) == n and all(s >= 1 for s in sizes)
+    if n == 0:
+        return
+    assert max(sizes) - min(sizes) <= 1 and max(sizes) <= DEFAULT_WIDTH
+    if n >= 2 * workers:
+        assert len(sizes) % workers == 0 and len(sizes) >= 2 * workers
+        fewer = len(sizes) - workers  # the next smaller multiple would need a batch over the width
+        assert fewer < 2 * workers or math.ceil(n / fewer) > DEFAULT_WIDTH
+    else:
+        assert sizes == [1] * n
+
+
+def test_a_batch_size_below_one_is_refused(sweep_plan: SweepPlan, tmp_path: Path) -> None:
+    with pytest.raises(SweepError, match="batch size"):
+        run_sweep(sweep_plan, tmp_path / "out", workers=1, batch_size=0)
 
 
 @given(data=st.data())
 def test_spec_batches_are_the_plans_specs_of_their_indices(sweep_plan: SweepPlan, data: st.DataObject) -> None:
     indices = sorted(data.draw(st.sets(st.integers(0, sweep_plan.n_samples - 1))))
-    sizes = tapered_sizes(len(indices), data.draw(st.integers(1, 9)), data.draw(st.integers(1, 4)))
+    sizes = batch_sizes(len(indices), data.draw(st.integers(1, 4)))
     batches = SpecBatches(sweep_plan, np.asarray(indices, dtype=np.int64), sizes)
     assert len(batches) == len(sizes)
     assert [len(b) for b in batches] == sizes

@@ -109,33 +109,21 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def batch_size_for(n: int, workers: int) -> int:
-    """About 4 batches per worker, at most ``DEFAULT_WIDTH`` (256) samples a batch.
+def batch_sizes(n: int, workers: int) -> list[int]:
+    """``n`` samples cut into equal batches (sizes differ by at most 1): 2 per worker, or more of
+    them, still a multiple of ``workers``, where a batch would exceed ``DEFAULT_WIDTH`` (256) samples.
 
-    A batch runs in lockstep, whose cost per sample falls with the batch's
-    width (its per-step array work is shared): few wide batches, and the
-    taper (:func:`tapered_sizes`) for the balance at the end.
+    A batch runs in lockstep: besides its cost per sample it has a fixed cost (its steps' array work,
+    stepped until its slowest run ends; about 50 ms for the quick fig7 batches here), which many small
+    batches pay many times over, and equal batches, as many per worker, end together. Measured on the
+    quick fig7 sweep (640 samples, 2 workers): 4 batches of 160 took 2.53 s, 13 batches shrinking
+    from 80 to 15 towards the end (the single-run engine's taper) 3.02 s.
     """
-    return max(1, min(DEFAULT_WIDTH, math.ceil(n / (workers * 4))))
-
-
-def tapered_sizes(n: int, size: int, workers: int) -> list[int]:
-    """Batch sizes for ``n`` samples: ``size``, shrinking towards the end so that the workers finish together.
-
-    Each batch takes at most a ``2 * workers``-th of what remains (and at
-    least a quarter of ``size``): full batches while much remains, then
-    smaller and smaller ones, so the last batch one worker is still running
-    when the others have nothing left is a small one (with equal batches a
-    worker idled for up to a whole batch at the end).
-    """
-    sizes: list[int] = []
-    smallest = max(1, size // 4)
-    left = n
-    while left > 0:
-        take = min(left, max(smallest, min(size, math.ceil(left / (2 * workers)))))
-        sizes.append(take)
-        left -= take
-    return sizes
+    if n <= 0:
+        return []
+    k = min(n, workers * max(2, math.ceil(n / (workers * DEFAULT_WIDTH))))
+    base, extra = divmod(n, k)
+    return [base + 1] * extra + [base] * (k - extra)
 
 
 class SpecBatches(Sequence[list[SampleSpec]]):
@@ -193,12 +181,13 @@ def run_sweep(
     done = results.open(resume=resume)
     todo = np.asarray(missing(plan, done), dtype=np.int64)
     skipped = plan.n_samples - len(todo)
-    size = batch_size or batch_size_for(len(todo), workers)
-    if batch_size is None and (pooled or scheduler is not None):
+    if batch_size is not None and batch_size < 1:
+        raise SweepError(f"expected a batch size >= 1, found {batch_size}")
+    if batch_size is None:
         # a Dask cluster's worker count is not known before connecting: sized as for ``workers`` local ones
-        sizes = tapered_sizes(len(todo), size, workers)
+        sizes = batch_sizes(len(todo), workers)
     else:
-        sizes = [min(size, len(todo) - i) for i in range(0, len(todo), size)]
+        sizes = [min(batch_size, len(todo) - i) for i in range(0, len(todo), batch_size)]
     batches = SpecBatches(plan, todo, sizes)
     executor: Executor
     if scheduler is not None:
