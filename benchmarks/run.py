@@ -175,7 +175,7 @@ def with_piqp_timings(s: Scenario) -> Scenario:
 def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
     """Wall time per QP over PIQP's own solve time per QP, for the same runs in both engines.
 
-    ``overhead_ratio``: the runs as a sweep runs them (:func:`run_lockstep`,
+    ``overhead_ratio``: the best of 3 passes of the runs as a sweep runs them (:func:`run_lockstep`,
     up to ``DEFAULT_WIDTH`` runs in lockstep; runs given up there are run
     again by the single-run loop, and both attempts count, in wall time and
     in PIQP's time). ``overhead_ratio_single_run``: one run after the other
@@ -184,10 +184,13 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
     """
     timed_cases = [with_piqp_timings(s) for s in cases]
     run_lockstep(timed_cases[:8])  # warm-up: imports, first set-ups
-    stats = SolveStats()
-    t0 = time.perf_counter()
-    run_lockstep(timed_cases, stats=stats)
-    lockstep_s = time.perf_counter() - t0
+    passes: list[tuple[float, SolveStats]] = []
+    for _ in range(3):  # best of 3, as the floors below
+        pass_stats = SolveStats()
+        t0 = time.perf_counter()
+        run_lockstep(timed_cases, stats=pass_stats)
+        passes.append((time.perf_counter() - t0, pass_stats))
+    lockstep_s, stats = min(passes, key=lambda p: p[0] / p[1].piqp_solve_s)
     for s in cases[:2]:  # warm-up
         run_scenario(s, solver=TimedPiqp(s.solver.options_dict()))
     total = 0.0
