@@ -313,10 +313,10 @@ class NativePiqp:
                     cached.keep_bounds(qp.lb, qp.ub)
             else:
                 solver = self._setup(qp)
-            # every vector, every time (also right after setup): a PIQP solve then depends on this QP
-            # alone, not on what the solver solved before (measured: after setup, or with the bounds
-            # left out of update, results differ in the last bits). Keyword arguments only (piqp 0.7);
-            # shapes checked above since update() only prints errors.
+            # every vector, every time (also right after setup): the lockstep engine's call sequence, so
+            # both engines hand PIQP the same calls (a PIQP solve also depends on the calls before it:
+            # after setup, or with the bounds left out of update, results differ in the last bits).
+            # Keyword arguments only (piqp 0.7); shapes checked above since update() only prints errors.
             solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
             self._current = solver
             status = solver.solve()
