@@ -48,6 +48,7 @@ def test_batches_are_equal_few_and_a_multiple_of_the_workers(n: int, workers: in
 def test_a_batch_size_below_one_is_refused(sweep_plan: SweepPlan, tmp_path: Path) -> None:
     with pytest.raises(SweepError, match="batch size"):
         run_sweep(sweep_plan, tmp_path / "out", workers=1, batch_size=0)
+    assert not (tmp_path / "out").exists()  # refused before anything is written
 
 
 @given(data=st.data())

@@ -175,14 +175,14 @@ def run_sweep(
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise SweepError(f"expected --workers >= 1, found {workers}")
+    if batch_size is not None and batch_size < 1:
+        raise SweepError(f"expected a batch size >= 1, found {batch_size}")
     pooled = scheduler is None and workers > 1
     context = _pool_context() if pooled else None  # the fork server starts now, its imports overlap the set-up
     results = ResultsDir(out, plan)
     done = results.open(resume=resume)
     todo = np.asarray(missing(plan, done), dtype=np.int64)
     skipped = plan.n_samples - len(todo)
-    if batch_size is not None and batch_size < 1:
-        raise SweepError(f"expected a batch size >= 1, found {batch_size}")
     if batch_size is None:
         # a Dask cluster's worker count is not known before connecting: sized as for ``workers`` local ones
         sizes = batch_sizes(len(todo), workers)
