@@ -188,7 +188,7 @@ def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
     for _ in range(3):  # best of 3, as the floors below
         pass_stats = SolveStats()
         t0 = time.perf_counter()
-        run_lockstep(timed_cases, stats=pass_stats)
+        run_lockstep(timed_cases, stats=pass_stats, events=False)  # as sweeps run (their rows hold no events)
         passes.append((time.perf_counter() - t0, pass_stats))
     lockstep_s, stats = min(passes, key=lambda p: p[0] / p[1].piqp_solve_s)
     for s in cases[:2]:  # warm-up

@@ -182,11 +182,11 @@ def test_a_failing_sample_becomes_an_error_row(
     real = worker.run_lockstep
     calls: list[int] = []
 
-    def flaky(scenarios: list[Scenario]) -> object:
+    def flaky(scenarios: list[Scenario], **kwargs: object) -> object:
         calls.append(len(scenarios))
         if bad in scenarios:
             raise FloatingPointError("injected failure")
-        return real(scenarios)
+        return real(scenarios, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(worker, "run_lockstep", flaky)
     run = run_sweep(plan, tmp_path, workers=1)

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -138,9 +138,13 @@ def _group_key(sc: Scenario) -> tuple[object, ...] | None:
 
 
 def run_lockstep(
-    scenarios: Sequence[Scenario], width: int = DEFAULT_WIDTH, stats: SolveStats | None = None
+    scenarios: Sequence[Scenario], width: int = DEFAULT_WIDTH, stats: SolveStats | None = None, events: bool = True
 ) -> list[RunResult]:
-    """Run every scenario; compatible ones ``width`` at a time in lockstep. Results in input order."""
+    """Run every scenario; compatible ones ``width`` at a time in lockstep. Results in input order.
+
+    ``events=False``: the results hold no events (``RunResult.events`` empty), and the lockstep engine
+    does not write their messages (sweeps keep only the outcomes and the trace).
+    """
     if width < 1:
         raise ValueError(f"width must be >= 1, got {width}")
     results: list[RunResult | None] = [None] * len(scenarios)
@@ -156,7 +160,7 @@ def run_lockstep(
     for members in groups.values():
         for start in range(0, len(members), width):
             chunk = members[start : start + width]
-            outs = _Lockstep([scenarios[i] for i in chunk], stats).run()
+            outs = _Lockstep([scenarios[i] for i in chunk], stats, events).run()
             for i, r in zip(chunk, outs, strict=True):
                 if r is None:  # given up in lockstep: the single-run loop, from the start
                     sc = scenarios[i]
@@ -167,7 +171,8 @@ def run_lockstep(
                 elif stats is not None:
                     stats.lockstep_runs += 1
                 results[i] = r
-    return [r for r in results if r is not None]
+    done = [r for r in results if r is not None]
+    return done if events else [r if not r.events else replace(r, events=()) for r in done]
 
 
 @dataclass
@@ -221,8 +226,9 @@ class _Plans:
 class _Lockstep:
     """One batch of compatible runs (the loop's state as arrays over the runs)."""
 
-    def __init__(self, scenarios: list[Scenario], stats: SolveStats | None) -> None:
+    def __init__(self, scenarios: list[Scenario], stats: SolveStats | None, events: bool = True) -> None:
         self.scs = scenarios
+        self.keep_events = events
         self.stats = stats
         sc = scenarios[0]
         self.sc0 = sc
@@ -299,6 +305,8 @@ class _Lockstep:
         return self.step * self.tau
 
     def _event(self, i: int, kind: EventKind, level: EventLevel, message: str, vehicle: str = "") -> None:
+        if not self.keep_events:
+            return
         self.events[i].append(Event(kind, self.step, self.t, level, message, int(self.lc[i]), vehicle))
 
     def _rows(self, idx: IntArray, n_per: int, cols: dict[str, NDArray[Any]]) -> None:
@@ -904,33 +912,38 @@ class _Lockstep:
         stay = np.flatnonzero(~feasible)
         if not stay.size:
             return out
-        keep_rows = []
-        for n_ in stay.tolist():
-            run = int(idx[n_])
-            w = int(self.wait_steps[run])
+
+        def why(n_: int) -> str:
             if any_short[n_]:
                 names = ", ".join(r for k, r in enumerate(_GAP_ROLES) if short[n_, k])
-                why = f"gaps below l1/l2 now ({names})"
-            elif plan.window_ok[n_]:
+                return f"gaps below l1/l2 now ({names})"
+            if plan.window_ok[n_]:
                 assert near0 is not None
                 c = int(np.searchsorted(pos_c, n_))
                 bad = [ROLES[r] for r in (_F1, _P1) if near0[r].level[c] != 0]
-                why = f"near QP infeasible ({', '.join(bad)})"
-            else:
-                why = "window empty"
-            if w >= self.max_wait_steps:
-                o = self.outcomes[run][-1]
-                o.waited_s = w * self.tau
-                self._fail(
-                    run, f"not feasible within {self.scs[run].timing.max_wait_s:g} s ({why})", "infeasible_start"
-                )
-                continue
-            j = int(self.lc[run])
-            if w == 0:
-                self._event(run, "infeasible_start", "warn", f"lane change {j} not feasible: {why}")
-            else:
-                self._event(run, "waiting", "info", f"waiting {w * self.tau:g} s: {why}")
-            keep_rows.append(n_)
+                return f"near QP infeasible ({', '.join(bad)})"
+            return "window empty"
+
+        waited = self.wait_steps[idx[stay]]
+        over = waited >= self.max_wait_steps
+        for n_ in stay[over].tolist():
+            run = int(idx[n_])
+            o = self.outcomes[run][-1]
+            o.waited_s = int(self.wait_steps[run]) * self.tau
+            self._fail(
+                run, f"not feasible within {self.scs[run].timing.max_wait_s:g} s ({why(n_)})", "infeasible_start"
+            )
+        keep_rows = stay[~over].tolist()
+        if self.keep_events:
+            for n_ in keep_rows:
+                run = int(idx[n_])
+                w = int(self.wait_steps[run])
+                if w == 0:
+                    self._event(
+                        run, "infeasible_start", "warn", f"lane change {int(self.lc[run])} not feasible: {why(n_)}"
+                    )
+                else:
+                    self._event(run, "waiting", "info", f"waiting {w * self.tau:g} s: {why(n_)}")
         if not keep_rows:
             return out
         rows = np.array(keep_rows, dtype=np.int64)
@@ -965,12 +978,14 @@ class _Lockstep:
     def _apply_events(self, idx: IntArray, sols: dict[int, _Solutions]) -> None:
         """Events and counters of the applied solutions (``_Run._apply_events``), roles in ROLES order."""
         levels = np.stack([sols[r].level for r in range(4)], axis=1)  # (k, 4) in ROLES order
-        noted = np.zeros(len(idx), dtype=bool)
-        for r in range(4):
-            noted[list(sols[r].notes)] = True
         relaxed = (levels >= 1) & (levels <= 2)
         self.relaxations[idx] += relaxed.sum(axis=1)
         self.fallbacks[idx] += (levels == 3).sum(axis=1)
+        if not self.keep_events:
+            return
+        noted = np.zeros(len(idx), dtype=bool)
+        for r in range(4):
+            noted[list(sols[r].notes)] = True
         for n in np.flatnonzero(noted | (levels >= 1).any(axis=1)).tolist():
             i = int(idx[n])
             for r, role in enumerate(ROLES):

@@ -112,7 +112,7 @@ def run_sample(plan: SweepPlan, spec: SampleSpec) -> Row:
     row = coordinates(plan, spec)
     try:
         scenario = sample_scenario(plan, spec)
-        return _outcome_row(row, scenario, run_lockstep([scenario])[0])
+        return _outcome_row(row, scenario, run_lockstep([scenario], events=False)[0])
     except Exception as exc:  # the model failed on this sample: record it, go on
         return _error_row(row, exc)
 
@@ -125,7 +125,7 @@ def run_batch(plan: SweepPlan, specs: Sequence[SampleSpec]) -> list[Row]:
     """
     try:
         scenarios = [sample_scenario(plan, spec) for spec in specs]
-        results = run_lockstep(scenarios)
+        results = run_lockstep(scenarios, events=False)  # rows hold outcomes and the trace check, no events
     except Exception:  # some sample failed: find which, one by one
         return [run_sample(plan, spec) for spec in specs]
     rows = []

@@ -139,6 +139,18 @@ def test_a_run_does_not_depend_on_its_batch() -> None:
         identical(together[i], shuffled[order.index(i)])
 
 
+def test_without_events_the_same_runs() -> None:
+    """``events=False`` (sweeps): no events, the same outcomes and traces bit for bit (a given-up run too)."""
+    runs = [*mixed()[:5], squeeze(-9.0, 13.0)]
+    with_events = run_lockstep(runs)
+    without = run_lockstep(runs, events=False)
+    assert all(r.events for r in with_events) and not any(r.events for r in without)
+    for a, b in zip(with_events, without, strict=True):
+        assert [o.as_dict() for o in a.outcomes] == [o.as_dict() for o in b.outcomes]
+        ca, cb = a.trace_columns(), b.trace_columns()
+        assert ca.keys() == cb.keys() and all(np.array_equal(ca[k], cb[k]) for k in ca)
+
+
 def test_a_given_up_run_is_the_single_run_loops_exactly() -> None:
     sc = squeeze(-9.0, 13.0)
     stats = SolveStats()
