@@ -3,7 +3,8 @@
 The two engines round differently (products written as ``einsum`` against
 BLAS matrix-vector products), and PIQP turns a last-bit difference in its
 data into one of its own precision (~1e-7 in an input), which the motion
-carries on: traces agree to ``TRACE_ATOL``, outcomes and events exactly
+carries on: traces agree to ``TRACE_ATOL`` (``jerk``, a difference of
+inputs over the step, to ``2 TRACE_ATOL / tau``), outcomes and events exactly
 (their numbers to ``REL``). Within the lockstep engine a run is the same bit
 for bit whatever its batch.
 """
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 from core_helpers import lane_change, scenario
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_loop import squeeze, tight_gap
 
@@ -84,12 +85,16 @@ def events(r: RunResult) -> list[tuple[Any, ...]]:
 
 
 def same_trace(a: RunResult, b: RunResult, atol: float) -> None:
+    """Every column within ``atol``; ``jerk``, a difference of two inputs over the step, within 2 atol / tau."""
     ca, cb = a.trace_columns(), b.trace_columns()
     assert ca.keys() == cb.keys()
+    steps = np.diff(np.unique(ca["t"]))
+    tau = float(steps.min()) if steps.size else 1.0
     for c in ca:
         assert ca[c].dtype == cb[c].dtype and ca[c].shape == cb[c].shape, c
         if ca[c].dtype.kind == "f":
-            np.testing.assert_allclose(ca[c], cb[c], rtol=0.0, atol=atol, err_msg=c)
+            tol = 2.0 * atol / tau if c == "jerk" else atol
+            np.testing.assert_allclose(ca[c], cb[c], rtol=0.0, atol=tol, err_msg=c)
         else:
             assert list(ca[c]) == list(cb[c]), c
 
@@ -180,6 +185,8 @@ def test_width_must_be_positive() -> None:
     std=st.floats(0.0, 4.0),
     n_lc=st.integers(1, 2),
 )
+# found by this test: a CHDV input 1e-6 apart between the engines (solver precision), so its jerk 1e-5 apart
+@example(seeds=[0, 1003], coop=["inactive", "inactive", "inactive", "active"], std=0.9421380052669088, n_lc=2)
 def test_lockstep_matches_the_single_run_loop_for_any_traffic(
     seeds: list[int], coop: list[str], std: float, n_lc: int
 ) -> None:
