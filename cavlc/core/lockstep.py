@@ -924,8 +924,7 @@ class _Lockstep:
                 return f"near QP infeasible ({', '.join(bad)})"
             return "window empty"
 
-        waited = self.wait_steps[idx[stay]]
-        over = waited >= self.max_wait_steps
+        over = self.wait_steps[idx[stay]] >= self.max_wait_steps
         for n_ in stay[over].tolist():
             run = int(idx[n_])
             o = self.outcomes[run][-1]
@@ -933,9 +932,9 @@ class _Lockstep:
             self._fail(
                 run, f"not feasible within {self.scs[run].timing.max_wait_s:g} s ({why(n_)})", "infeasible_start"
             )
-        keep_rows = stay[~over].tolist()
+        rows = stay[~over]
         if self.keep_events:
-            for n_ in keep_rows:
+            for n_ in rows.tolist():
                 run = int(idx[n_])
                 w = int(self.wait_steps[run])
                 if w == 0:
@@ -944,9 +943,8 @@ class _Lockstep:
                     )
                 else:
                     self._event(run, "waiting", "info", f"waiting {w * self.tau:g} s: {why(n_)}")
-        if not keep_rows:
+        if not rows.size:
             return out
-        rows = np.array(keep_rows, dtype=np.int64)
         wi = idx[rows]
         hold = self._hold(wi, np.zeros(len(wi)))
         start = _take_plans(plan, rows)
