@@ -38,7 +38,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.core.dynamics import prediction_matrices
 from cavlc.core.mpc import ChdvProblem
 

@@ -9,7 +9,7 @@ stretched to a sequence of six lane changes on a seven-lane road, 60 steps;
 and ``bilane`` in dense traffic, 0.3 s time gaps, so the TCAV waits) it
 times, in one process and after a warm-up of each (so Rerun's import, about
 half a second once per process, is not counted), ``run_scenario`` alone and
-``run_scenario`` with a :class:`cavlc.recording.Recorder` plus
+``run_scenario`` with a :class:`cavlc.outputs.recording.Recorder` plus
 ``Recorder.finish`` (columns sent, file flushed, footer written, renamed:
 everything a user of ``cavlc run`` waits for), alternating the two so that a
 change of load (the machine may be shared) hits both alike, and prints the
@@ -52,9 +52,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from cavlc.config import LaneChange, Scenario
+from cavlc.core.config import LaneChange, Scenario
 from cavlc.core.loop import run_scenario
-from cavlc.recording import APPLICATION_ID, Recorder, blueprint
+from cavlc.outputs.recording import APPLICATION_ID, Recorder, blueprint
 from cavlc.scenario import load_scenario, to_document
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -83,7 +83,7 @@ from typing import Any
 
 import numpy as np
 
-from cavlc.config import LaneChange, Scenario, SolverConfig
+from cavlc.core.config import LaneChange, Scenario, SolverConfig
 from cavlc.core.lockstep import DEFAULT_WIDTH, SolveStats, run_lockstep
 from cavlc.core.loop import run_scenario
 from cavlc.core.mpc import ChdvMpc, ChdvProblem

@@ -21,7 +21,7 @@ import typer
 from cavlc.errors import CavlcError, ScenarioError
 
 if TYPE_CHECKING:
-    from cavlc.config import Scenario
+    from cavlc.core.config import Scenario
 
 app = typer.Typer(
     name="cavlc",
@@ -114,8 +114,8 @@ def run(
     """
     import json
 
+    from cavlc.outputs.tracefile import trace_format
     from cavlc.scenario import load_scenario
-    from cavlc.tracefile import trace_format
 
     if trace is not None:
         trace_format(trace)  # a bad extension is bad input, found before the run
@@ -136,11 +136,11 @@ def run(
 
     from cavlc.core.loop import run_scenario
     from cavlc.core.safety import check_trace
-    from cavlc.summary import summary_dict, summary_table, trace_metadata
+    from cavlc.outputs.summary import summary_dict, summary_table, trace_metadata
 
     recorder = None
     if not no_record:
-        from cavlc.recording import Recorder, default_path
+        from cavlc.outputs.recording import Recorder, default_path
 
         recorder = Recorder(scenario, out if out is not None else default_path(scenario), timings=timings)
     result = run_scenario(scenario, recorder)
@@ -148,7 +148,7 @@ def run(
     columns = result.trace_columns()
     safety = check_trace(columns, scenario)
     if trace is not None:
-        from cavlc.tracefile import write_trace
+        from cavlc.outputs.tracefile import write_trace
 
         write_trace(trace, {k: v.tolist() for k, v in columns.items()}, trace_metadata(scenario))
     summary = summary_dict(scenario, result, safety)
@@ -156,7 +156,7 @@ def run(
     if recorded is not None:  # on stderr under --json, so that stdout stays JSON
         typer.echo(f"recording: {recorded} (view it with 'rerun {recorded}')", err=as_json)
         if spawn:
-            from cavlc.recording import spawn_viewer
+            from cavlc.outputs.recording import spawn_viewer
 
             typer.echo(spawn_viewer(recorded), err=as_json)
 
@@ -187,12 +187,12 @@ def check(
 
     Exit code 0 when safe, 1 on a violation, 2 for a file that is not a trace.
     """
-    from cavlc.tracefile import TraceFileError, read_trace
+    from cavlc.outputs.tracefile import TraceFileError, read_trace
 
     columns, meta = read_trace(trace)
     from cavlc.core.loop import TRACE_COLUMNS
     from cavlc.core.safety import check_trace
-    from cavlc.summary import scenario_from_metadata
+    from cavlc.outputs.summary import scenario_from_metadata
 
     missing = [c for c in TRACE_COLUMNS if c not in columns]
     if missing:
@@ -324,7 +324,7 @@ def calibrate(
 
     from cavlc.experiments.calibration import TARGET_0, TARGET_100
     from cavlc.experiments.calibration import calibrate as run_calibration
-    from cavlc.tracefile import atomic_write_bytes
+    from cavlc.outputs.tracefile import atomic_write_bytes
 
     if samples < 1:
         typer.echo(f"error: expected --samples >= 1, found {samples}", err=True)
@@ -360,7 +360,7 @@ def calibrate(
 @app.command()
 def schema() -> None:
     """Print the scenario JSON Schema (draft 2020-12)."""
-    from cavlc.schema import schema_text
+    from cavlc.scenario.schema import schema_text
 
     sys.stdout.write(schema_text())
 

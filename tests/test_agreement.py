@@ -26,12 +26,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator
 
-from cavlc import config
+from cavlc.core import config
 from cavlc.errors import ScenarioError
 from cavlc.scenario import load_source, solver_options, to_document
-from cavlc.schema import schema
-from cavlc.units import UNITS
-from cavlc.yamlsource import Source, parse_source
+from cavlc.scenario.schema import schema
+from cavlc.scenario.units import UNITS
+from cavlc.scenario.yamlsource import Source, parse_source
 
 VALIDATOR = Draft202012Validator(schema())
 SOLVER_OPTIONS = solver_options()

@@ -114,7 +114,7 @@ def test_calibrate_command_rejects_a_single_scenario() -> None:
 
 
 def test_the_defaults_are_the_recorded_calibration() -> None:
-    from cavlc import config
+    from cavlc.core import config
     from cavlc.experiments.calibration import CALIBRATED
 
     by_name = {str(c["parameter"]).split(" ")[0]: c["value"] for c in CALIBRATED}

@@ -19,8 +19,9 @@ try:
     app(sys.argv[1:], standalone_mode=False)
 except SystemExit:
     pass
-heavy = sorted({m.split('.')[0] if not m.startswith('cavlc.core') else 'cavlc.core'
-                for m in sys.modules} & set(HEAVY))
+# the model's configuration (cavlc.core.config, pure dataclasses) is light; the rest of the core is not
+core = {m for m in sys.modules if m.startswith('cavlc.core.') and m != 'cavlc.core.config'}
+heavy = sorted(({m.split('.')[0] for m in sys.modules} | ({'cavlc.core'} if core else set())) & set(HEAVY))
 print('HEAVY=' + ','.join(heavy))
 """
 

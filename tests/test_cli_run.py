@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from cavlc.core.loop import TRACE_COLUMNS
-from cavlc.tracefile import read_trace, write_trace
+from cavlc.outputs.tracefile import read_trace, write_trace
 
 ROOT = Path(__file__).resolve().parent.parent
 SINGLE = str(ROOT / "scenarios" / "single.yaml")

@@ -17,9 +17,9 @@ import pytest
 from typer.testing import CliRunner
 
 from cavlc.cli import app
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.core.loop import RunResult, StepRecord, run_scenario
-from cavlc.recording import (
+from cavlc.outputs.recording import (
     NO_VALUE,
     PLOTS,
     RELATIVE,
@@ -445,7 +445,7 @@ def test_a_recording_without_steps_is_still_valid(tmp_path: Path, final_state: b
 
 
 def test_a_failing_write_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import cavlc.recording as recording
+    import cavlc.outputs.recording as recording
 
     def boom(*_: object) -> None:
         raise RuntimeError("disk on fire")
@@ -474,7 +474,7 @@ KILLED_RUN = textwrap.dedent(
     import os, sys, time
     import rerun as rr
     from cavlc.core.loop import run_scenario
-    from cavlc.recording import Recorder
+    from cavlc.outputs.recording import Recorder
     from cavlc.scenario import load_scenario
 
     where, scenario_file, target = sys.argv[1:4]

@@ -10,12 +10,12 @@ import pytest
 import yaml
 from jsonschema import Draft202012Validator
 
-from cavlc import config
-from cavlc.fields import public_fields
+from cavlc.core import config
 from cavlc.scenario import load_scenario, load_source, to_document
-from cavlc.schema import schema
-from cavlc.units import kind_of_field, to_si
-from cavlc.yamlsource import dump_yaml, parse_source
+from cavlc.scenario.fields import public_fields
+from cavlc.scenario.schema import schema
+from cavlc.scenario.units import kind_of_field, to_si
+from cavlc.scenario.yamlsource import dump_yaml, parse_source
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.yaml"))
@@ -217,7 +217,7 @@ def test_dump_round_trip_of_number_like_names() -> None:
 def test_profiles_not_given_follow_the_limits_and_slack_weight() -> None:
     """Narrowed limits narrow the built-in profiles (active: the full range, inactive: the calibrated
     range inside the limits)."""
-    from cavlc.config import INACTIVE_RANGE_MPS2
+    from cavlc.core.config import INACTIVE_RANGE_MPS2
 
     text = "name: x\nlimits:\n  d_max: -0.5 m/s^2\nweights: {P: 7}\ncooperation: {inactive: {a_max: 0.2}}\n"
     text += "lane_changes: [{target_lane: 1}]\n"

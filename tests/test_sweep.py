@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cavlc.cli import app
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.experiments import worker
 from cavlc.experiments.executors import run_sweep
 from cavlc.experiments.plan import SweepError, plan_sweep, sample_scenario, sample_seed

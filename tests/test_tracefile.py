@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from cavlc.errors import CavlcError
-from cavlc.tracefile import read_trace, write_trace
+from cavlc.outputs.tracefile import read_trace, write_trace
 
 COLUMNS = {
     "step": [0, 0, 1, 1],

@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from cavlc.errors import ScenarioError
 from cavlc.scenario import load_source
-from cavlc.schema import schema
-from cavlc.units import SI_UNIT, SUFFIX_KIND, UNITS, UnitError, describe, kind_of_field, to_si
-from cavlc.yamlsource import parse_source
+from cavlc.scenario.schema import schema
+from cavlc.scenario.units import SI_UNIT, SUFFIX_KIND, UNITS, UnitError, describe, kind_of_field, to_si
+from cavlc.scenario.yamlsource import parse_source
 
 KINDS = ("length", "speed", "duration", "acceleration")
 

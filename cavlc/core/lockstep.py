@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cavlc.config import ROLES, CooperationProfile, Scenario
+from cavlc.core.config import ROLES, CooperationProfile, Scenario
 from cavlc.core.loop import (
     COMPLETION_HEADING_TOL_RAD,
     COMPLETION_Y_TOL_M,

@@ -45,7 +45,7 @@ from typing import Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from cavlc.config import ROLES, CooperationProfile, Scenario
+from cavlc.core.config import ROLES, CooperationProfile, Scenario
 from cavlc.core.mpc import ChdvMpc, ChdvProblem, ChdvSolution
 from cavlc.core.planner import (
     CubicPath,

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from cavlc.config import CooperationProfile, Scenario
+from cavlc.core.config import CooperationProfile, Scenario
 from cavlc.core.dynamics import jerk_matrix, prediction_matrices
 from cavlc.core.qp import QP, QPResult, QPStatus, SolvesQP
 

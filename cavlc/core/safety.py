@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 
 #: Numerical tolerance of the checks [m].
 TOL_M = 1e-6

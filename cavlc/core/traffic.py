@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cavlc.config import ROLES, CooperationProfile, Headway, Scenario
+from cavlc.core.config import ROLES, CooperationProfile, Headway, Scenario
 
 
 @dataclass(frozen=True)

@@ -33,10 +33,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.experiments.executors import run_sweep
 from cavlc.experiments.plan import SweepError, plan_sweep
-from cavlc.fields import set_path
+from cavlc.scenario.fields import set_path
 
 #: The paper's numbers the calibration aims at (its Figure 7 text).
 TARGET_100 = 0.94
@@ -44,7 +44,7 @@ TARGET_0 = 0.35
 
 Overrides = dict[str, float]
 
-#: The calibration behind the defaults in :mod:`cavlc.config` (``Headway.time_gap_s``,
+#: The calibration behind the defaults in :mod:`cavlc.core.config` (``Headway.time_gap_s``,
 #: ``INACTIVE_RANGE_MPS2``): ``cavlc calibrate`` on the shipped ``fig7_feasibility.yaml``
 #: (8 x 8 grid, waiting limit 4 s), 10 samples per cell (640 runs per evaluation), grid
 #: T in {0.05, 0.075, 0.1} s x r in {0.75, 1.0, 1.25, 1.5} m/s^2 (after a coarser pass over

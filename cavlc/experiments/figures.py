@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from cavlc.experiments.stats import TIME_LIMIT_S, CellStats, VariantSummary
-from cavlc.fields import FieldPathError, field_info
+from cavlc.scenario.fields import FieldPathError, field_info
 
 MPS_PER_MPH = 0.44704
 

@@ -1,6 +1,6 @@
 """Expansion of a sweep into samples: pure, no files.
 
-A sweep (:class:`cavlc.config.Sweep`) over a base scenario is the Cartesian
+A sweep (:class:`cavlc.core.config.Sweep`) over a base scenario is the Cartesian
 product of its grid axes, times its variants, times ``samples`` Monte Carlo
 samples. Each sample is a :class:`SampleSpec`: its coordinates, a stable
 string ID and its own seed, so that any single sample can be re-run alone
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cavlc.config import Scenario, Sweep
+from cavlc.core.config import Scenario, Sweep
 from cavlc.errors import CavlcError
-from cavlc.fields import set_path
+from cavlc.scenario.fields import set_path
 
 _ID = re.compile(r"^(?:c(?P<cell>\d+(?:-\d+)*)\.)?v(?P<variant>\d+)\.s(?P<sample>\d+)$")
 

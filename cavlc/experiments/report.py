@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.experiments.calibration import CALIBRATED
 from cavlc.experiments.plan import SweepPlan, plan_sweep, with_reduced_grid
 from cavlc.experiments.results import read_results, sweep_hash

@@ -55,7 +55,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.experiments.plan import SweepError, SweepPlan
 from cavlc.experiments.worker import Row
 

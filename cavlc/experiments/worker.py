@@ -17,7 +17,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from cavlc.config import Scenario
+from cavlc.core.config import Scenario
 from cavlc.core.lockstep import run_lockstep
 from cavlc.core.loop import RunResult
 from cavlc.core.safety import check_trace

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-from cavlc.config import ROLES, Chdv, Headway, LaneChange, Scenario, Traffic
+from cavlc.core.config import ROLES, Chdv, Headway, LaneChange, Scenario, Traffic
 
 #: Spacious initial traffic (1 s time gap), so that the core's tests do not depend on the calibrated
 #: (dense) default headway.

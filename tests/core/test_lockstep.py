@@ -24,7 +24,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_loop import squeeze, tight_gap
 
-from cavlc.config import ROLES, CavStart, Controller, Scenario, SolverConfig, Timing, Traffic
+from cavlc.core.config import ROLES, CavStart, Controller, Scenario, SolverConfig, Timing, Traffic
 from cavlc.core.lockstep import SolveStats, run_lockstep
 from cavlc.core.loop import RunResult, run_scenario
 from cavlc.core.qp import QP, QPResult, QPSolver

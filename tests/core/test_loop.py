@@ -12,7 +12,7 @@ from core_helpers import BENIGN_HEADWAY, lane_change, scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cavlc.config import (
+from cavlc.core.config import (
     CavStart,
     Controller,
     CooperationProfile,

@@ -21,7 +21,7 @@ UNITS: dict[str, dict[str, float]] = {
 #: The SI unit of each kind, as written in messages.
 SI_UNIT: dict[str, str] = {"length": "m", "speed": "m/s", "duration": "s", "acceleration": "m/s^2"}
 
-#: Field-name suffix -> kind (see :mod:`cavlc.config`).
+#: Field-name suffix -> kind (see :mod:`cavlc.core.config`).
 SUFFIX_KIND: dict[str, str] = {"_mps2": "acceleration", "_mps": "speed", "_m": "length", "_s": "duration"}
 
 _NUMBER = r"[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"

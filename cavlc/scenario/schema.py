@@ -2,7 +2,7 @@
 
 ``schemas/scenario.schema.json`` in the repository is the single source of
 truth; the wheel ships the same file inside the package
-(``cavlc/scenario.schema.json``, see ``pyproject.toml``).
+(``cavlc/scenario/scenario.schema.json``, see ``pyproject.toml``).
 """
 
 from __future__ import annotations
@@ -15,18 +15,18 @@ from pathlib import Path
 from typing import Any
 
 from cavlc.errors import Diagnostic
-from cavlc.units import describe, type_name
-from cavlc.yamlsource import Path_, Source
+from cavlc.scenario.units import describe, type_name
+from cavlc.scenario.yamlsource import Path_, Source
 
 SCHEMA_NAME = "scenario.schema.json"
 
 
 def schema_path() -> Path:
     """The schema file: inside the installed package, else the source checkout's."""
-    packaged = resources.files("cavlc") / SCHEMA_NAME
+    packaged = resources.files("cavlc.scenario") / SCHEMA_NAME
     if packaged.is_file():
         return Path(str(packaged))
-    return Path(__file__).resolve().parent.parent / "schemas" / SCHEMA_NAME
+    return Path(__file__).resolve().parents[2] / "schemas" / SCHEMA_NAME
 
 
 def schema_text() -> str:

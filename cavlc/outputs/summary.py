@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from cavlc import config
-from cavlc.config import ROLES
+from cavlc.core import config
+from cavlc.core.config import ROLES
 from cavlc.core.loop import RunResult
 from cavlc.core.safety import SafetyReport
 

@@ -1,6 +1,6 @@
 """Addressing scenario fields by their YAML path, on the dataclasses.
 
-Pure: works on :mod:`cavlc.config` objects only. A path is dotted YAML keys,
+Pure: works on :mod:`cavlc.core.config` objects only. A path is dotted YAML keys,
 ``traffic.speed_mean`` or ``lane_changes.0.chdvs.FHDV1.cooperation``
 Each part may be a glob pattern
 (``*``, ``?``, ``[...]``) matching list indices and mapping keys:
@@ -21,8 +21,8 @@ from fnmatch import fnmatchcase
 from functools import cache
 from typing import Any, Literal, Union, get_args, get_origin
 
-from cavlc import config
-from cavlc.units import kind_of_field
+from cavlc.core import config
+from cavlc.scenario.units import kind_of_field
 
 #: Tuple fields that YAML writes as a mapping, keyed by this field of the items.
 KEYED: dict[tuple[type, str], str] = {
@@ -41,7 +41,7 @@ class FieldPathError(KeyError):
 
 
 def yaml_key(f: dataclasses.Field[Any]) -> str:
-    """The YAML key of a dataclass field (see :mod:`cavlc.config`)."""
+    """The YAML key of a dataclass field (see :mod:`cavlc.core.config`)."""
     if "key" in f.metadata:
         return str(f.metadata["key"])
     kind = kind_of_field(f.name)

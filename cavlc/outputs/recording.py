@@ -43,10 +43,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cavlc.config import ROLES, Scenario
+from cavlc.core.config import ROLES, Scenario
 from cavlc.core.loop import Event, RunResult, StepRecord, VehicleRow
 from cavlc.errors import CavlcError
-from cavlc.tracefile import publish
+from cavlc.outputs.tracefile import publish
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
