@@ -190,7 +190,7 @@ def check(
     from cavlc.outputs.tracefile import TraceFileError, read_trace
 
     columns, meta = read_trace(trace)
-    from cavlc.core.loop import TRACE_COLUMNS
+    from cavlc.core.records import TRACE_COLUMNS
     from cavlc.core.safety import check_trace
     from cavlc.outputs.summary import scenario_from_metadata
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from cavlc.core.loop import TRACE_COLUMNS
+from cavlc.core.records import TRACE_COLUMNS
 from cavlc.outputs.tracefile import read_trace, write_trace
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -26,7 +26,7 @@ paper gives one; the others are documented in ``docs/model.md`` and marked
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 #: CHDV roles on a target lane, ordered from rear to front along the lane
 #: (``FHDV2 < FHDV1 < gap for the TCAV < PHDV1 < PHDV2``).
@@ -62,6 +62,10 @@ class Road:
 
     lanes: int = 3
     lane_width_m: float = 3.7  # l_w [m]
+
+    def lane_center_y_m(self, lane: Any) -> Any:
+        """Lateral position of lane ``lane``'s centre [m] (an int, or an array of them): ``lane * l_w``."""
+        return lane * self.lane_width_m
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
-"""The closed loop (Figure 4): plan the TCAV, solve the near MPCs, then the far MPCs, advance.
+"""The closed loop (Figure 4), for a batch of runs at once: plan the TCAVs, solve the near MPCs, then the far
+MPCs, advance every vehicle. A single run is a batch of one (:func:`run_scenario`).
 
-One lane change, step by step (``tau``):
+One lane change of one run, step by step (``tau``):
 
 1. **Waiting** (TCAV in its lane centre). Plan the lane change from the
    current pose (:func:`~cavlc.core.planner.plan_lane_change`). It is
@@ -10,832 +11,836 @@ One lane change, step by step (``tau``):
    0, the cooperation profile as the paper has it). Feasible: the lane change
    starts at this step with those solutions. Not feasible: the TCAV keeps its
    lane and speed and the CHDVs are controlled (relaxation ladder allowed)
-   against the waiting TCAV, which opens the gap ("waiting-adjusting");
-   rechecked next step. After ``round(max_wait_s / tau)`` waiting steps
-   without feasibility the lane change fails and the sequence stops.
+   against the waiting TCAV, which opens the gap ("waiting-adjusting"; each
+   near CHDV refers to the more demanding of the TCAV's two futures, see
+   :meth:`_Batch._waiting_references`); rechecked next step. After
+   ``round(max_wait_s / tau)`` waiting steps without feasibility the lane
+   change fails and the sequence stops.
 2. **Changing**. Replan (the end point is kept while admissible), solve the
    near QPs (levels 0..1). If one has no solution with its hard gap and
    circle rows, that is a ``solver_failure`` event and the TCAV **fallback**
-   is chosen by predicted clearance (see :func:`_Run._fallback`).
-3. **Aborting** (a fallback chose to return to the original lane centre;
-   only if ``controller.abort_on_infeasible``): same, towards the original
-   lane; on arrival the lane change is reported ``aborted`` and the sequence
-   stops.
+   is chosen by predicted clearance (:mod:`cavlc.core.fallback`).
+3. **Aborting** (a fallback chose to return to the original lane centre):
+   the same, towards the original lane; on arrival the lane change is
+   reported ``aborted`` and the sequence stops.
 
 Far QPs are always solved after the near ones, against the near CHDV's
-predicted states (ladder 0..2, then a clearance fallback input). Every
-relaxation and fallback is counted and is an :class:`Event`.
+predicted states (ladder 0..1, then the fallback input; :mod:`cavlc.core.ladder`).
+Every relaxation and fallback is counted and is an :class:`~cavlc.core.records.Event`.
 
 A lane change is complete when ``|y - y_target| <= COMPLETION_Y_TOL_M`` and
 ``|heading| <= COMPLETION_HEADING_TOL_RAD``. The CHDVs of a finished lane
 change leave the simulation (the paper models only the target lane's four
 CHDVs); the next lane change's CHDVs are placed around the TCAV when it
 begins (:mod:`cavlc.core.traffic`).
+
+The batch. Runs step together: at each step the plans of every run are one
+array computation, so are the CHDVs' problems and QP vectors, the checks and
+the motion; only the QP solves go one by one to the backend. Which runs may
+share a batch is explicit (:data:`PER_RUN_FIELDS`); a run's numbers do not
+depend on the other runs of its batch, bit for bit (:mod:`cavlc.core.arrays`,
+and a solver per run in :mod:`cavlc.core.qp`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-import operator
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Literal, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from cavlc.core.arrays import FloatArray, IntArray, concat, put, take
 from cavlc.core.config import ROLES, CooperationProfile, Scenario
-from cavlc.core.mpc import ChdvMpc, ChdvProblem, ChdvSolution
+from cavlc.core.fallback import OPTIONS, Choice, Option, choose, eligible
+from cavlc.core.ladder import Solutions, score, solve_ladder
+from cavlc.core.mpc import FOLLOWER, LEADER, ChdvMpc, Problems, required_gap_m
 from cavlc.core.planner import (
-    CubicPath,
     PlannerParams,
-    Pose,
-    TcavPlan,
+    Plans,
+    Window,
     advance,
+    follow_path,
     hold_lane,
     lane_change_acceleration,
-    path_plan,
     plan_lane_change,
 )
-from cavlc.core.qp import QPSolver, QPStatus, SolvesQP
-from cavlc.core.traffic import SpeedDraw, draw_speeds, lane_center_y_m, place_chdvs
+from cavlc.core.qp import QPBackend, SolveStats, make_backend
+from cavlc.core.records import (
+    INT_COLUMNS,
+    TEXT_COLUMNS,
+    TRACE_COLUMNS,
+    Event,
+    EventKind,
+    EventLevel,
+    LaneChangeOutcome,
+    Observer,
+    QpEffort,
+    RunResult,
+    StepRecord,
+    Trace,
+    VehicleRow,
+)
+from cavlc.core.traffic import SpeedDraw, draw_speeds, place_chdvs
 
-FloatArray = NDArray[np.float64]
-
+#: Most runs stepped together (the per-step array work is shared by more runs the wider the batch).
+DEFAULT_WIDTH = 256
+#: The fields of a scenario that may differ between the runs of one batch: each run reads its own.
+#: Runs that differ in any other field (a new section too) go to different batches (:func:`batch_key`).
+PER_RUN_FIELDS: tuple[str, ...] = ("name", "description", "traffic", "cav", "lane_changes", "cooperation", "sweep")
 #: Lateral tolerance for "reached the target lane centre" [m].
 COMPLETION_Y_TOL_M = 0.05
 #: Heading tolerance for "heading ~ 0" at completion [rad].
 COMPLETION_HEADING_TOL_RAD = 0.01
 
-#: Share of the lateral distance after which the TCAV no longer aborts (point of no return).
-ABORT_MAX_PROGRESS = 0.5
+WAITING, CHANGING, ABORTING = 0, 1, 2
+_PHASES = np.array(["waiting", "changing", "aborting"], dtype=object)
+_LABELS = np.array(["solved", "relaxed_velocity", "relaxed_gap", "fallback_input"], dtype=object)
+_ROLE_NAMES = np.array(["TCAV", *ROLES], dtype=object)
+# role indices in ROLES order (FHDV2, FHDV1, PHDV1, PHDV2)
+F2, F1, P1, P2 = (ROLES.index(r) for r in ("FHDV2", "FHDV1", "PHDV1", "PHDV2"))
+#: near role -> (side, its far role, the other near role); far role -> (side, its near role)
+NEAR = {F1: (FOLLOWER, F2, P1), P1: (LEADER, P2, F1)}
+FAR = {F2: (FOLLOWER, F1), P2: (LEADER, P1)}
+#: the current gaps of the feasibility test: TCAV-FHDV1, PHDV1-TCAV (l1), FHDV1-FHDV2, PHDV2-PHDV1 (l2)
+_GAP_ROLES = ("FHDV1", "PHDV1", "FHDV2", "PHDV2")
 
-EventKind = Literal[
-    "feasible",
-    "waiting",
-    "infeasible_start",
-    "lane_change_started",
-    "completed",
-    "aborted",
-    "solver_failure",
-    "fallback",
-]
-EventLevel = Literal["info", "warn", "error"]
-OutcomeStatus = Literal["completed", "failed", "aborted", "not_attempted"]
-
-#: Trace columns, one row per vehicle per step (SI units).
-TRACE_COLUMNS: tuple[str, ...] = (
-    "step",  # step index
-    "t",  # time [s]
-    "vehicle",  # vehicle id
-    "role",  # TCAV, FHDV2, FHDV1, PHDV1, PHDV2
-    "lane_change",  # index of the lane change (TCAV: the current one)
-    "lane",  # lane of a CHDV; for the TCAV the lane it starts the current lane change from
-    "phase",  # waiting, changing, aborting, released (CHDVs of a finished lane change), final
-    "x",  # longitudinal position [m]
-    "y",  # lateral position [m]
-    "v",  # longitudinal speed [m/s]
-    "a",  # acceleration applied over [t, t + tau] [m/s^2]
-    "jerk",  # (a - previous a) / tau [m/s^3]
-    "heading",  # [rad]
-    "slack",  # velocity slack delta of the first predicted step [m/s] (0 if none)
-    "status",  # CHDV: solved/relaxed_velocity/relaxed_gap/fallback_input; TCAV: its action
-)
+#: one part of a step: the runs, their TCAV plans and their near CHDVs' solutions (by role index)
+Part = tuple[IntArray, Plans, dict[int, Solutions]]
 
 
-@dataclass(frozen=True)
-class Event:
-    """Something worth telling at one step (``lane_change = -1``: not tied to one)."""
-
-    kind: EventKind
-    step: int
-    t: float  # [s]
-    level: EventLevel
-    message: str
-    lane_change: int = -1
-    vehicle: str = ""
-
-    def as_dict(self) -> dict[str, object]:
-        return asdict(self)
+def batch_key(scenario: Scenario) -> tuple[tuple[str, Any], ...]:
+    """Runs with equal keys may share a batch: every field of the scenario but :data:`PER_RUN_FIELDS`."""
+    return tuple(
+        (f.name, getattr(scenario, f.name)) for f in dataclasses.fields(scenario) if f.name not in PER_RUN_FIELDS
+    )
 
 
-@dataclass(frozen=True)
-class VehicleRow:
-    """One vehicle at one step (a trace row)."""
+def run_batch(
+    scenarios: Sequence[Scenario],
+    observers: Sequence[Observer | None] | None = None,
+    *,
+    backend: QPBackend | None = None,
+    width: int = DEFAULT_WIDTH,
+    events: bool = True,
+    stats: SolveStats | None = None,
+) -> list[RunResult]:
+    """Run every scenario, up to ``width`` runs of one :func:`batch_key` at a time. Results in input order.
 
-    step: int
-    t: float
-    vehicle: str
-    role: str
-    lane_change: int
-    lane: int
-    phase: str
-    x: float
-    y: float
-    v: float
-    a: float
-    jerk: float
-    heading: float
-    slack: float
-    status: str
-
-
-@dataclass(frozen=True)
-class StepRecord:
-    """Everything an observer may want of one step."""
-
-    step: int
-    t: float  # [s]
-    lane_change: int
-    phase: str
-    rows: tuple[VehicleRow, ...]
-    plan_x_m: FloatArray  # TCAV predicted positions, k = 1..Np
-    plan_y_m: FloatArray
-    end_x_m: float  # planned end point (nan while waiting)
-    chdv_plan_x_m: dict[str, FloatArray] = field(default_factory=dict)  # role -> applied MPC's x, k = 1..Np
-    #: role -> every QP solved for that CHDV at this step (feasibility tests, relaxation levels,
-    #: fallback options): how many, the solver's iterations, and their wall time (not deterministic)
-    qp_effort: dict[str, QpEffort] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class QpEffort:
-    """The QPs one CHDV's controller solved in one step."""
-
-    qps: int
-    iterations: int  # summed over the QPs (0 where a backend reports none)
-    solve_time_s: float  # summed wall time of the solves [s]
-
-
-class Observer(Protocol):
-    def on_step(self, record: StepRecord) -> None: ...
-
-    def on_event(self, event: Event) -> None: ...
-
-
-class NullObserver:
-    """The default observer: ignores everything."""
-
-    def on_step(self, record: StepRecord) -> None:
-        return None
-
-    def on_event(self, event: Event) -> None:
-        return None
-
-
-@dataclass
-class LaneChangeOutcome:
-    """How one lane change of the sequence went."""
-
-    index: int
-    target_lane: int
-    status: OutcomeStatus = "not_attempted"
-    reason: str = ""
-    feasible_first_try: bool = False
-    became_feasible: bool = False
-    waited_s: float = 0.0  # waiting-adjusting time before the start [s]
-    duration_s: float = math.nan  # start to completion (or abort/failure) [s]
-    start_t_s: float = math.nan
-    end_t_s: float = math.nan
-    min_center_distance_m: dict[str, float] = field(default_factory=dict)  # role -> min TCAV distance [m]
-    max_abs_jerk_mps3: float = 0.0  # over this lane change's CHDVs [m/s^3]
-    tcav_max_abs_jerk_mps3: float = 0.0
-    qp_solved: int = 0
-    qp_failed: int = 0
-    relaxations: int = 0  # applied CHDV solutions above level 0
-    fallbacks: int = 0  # TCAV fallbacks + CHDV clearance-fallback inputs
-
-    def as_dict(self) -> dict[str, object]:
-        """Plain values (NaN where a time does not apply), for JSON or tables."""
-        return asdict(self)
-
-
-class Trace:
-    """Rows accumulated as they come; columns made on demand."""
-
-    def __init__(self) -> None:
-        self._rows: list[VehicleRow] = []
-        self._columns: dict[str, NDArray[np.generic]] | None = None  # made once, until the next append
-        self._length: int | None = None  # set for a trace made from columns
-
-    @classmethod
-    def from_columns(cls, columns: dict[str, NDArray[np.generic]]) -> Trace:
-        """A finished trace given as columns (every name of ``TRACE_COLUMNS``, equal lengths); no appends."""
-        if set(columns) != set(TRACE_COLUMNS):
-            raise ValueError(f"trace columns must be {TRACE_COLUMNS}, got {tuple(columns)}")
-        trace = cls()
-        trace._columns = {c: columns[c] for c in TRACE_COLUMNS}
-        for a in trace._columns.values():
-            a.flags.writeable = False
-        trace._length = len(columns["step"])
-        return trace
-
-    def append(self, row: VehicleRow) -> None:
-        if self._length is not None:
-            raise ValueError("a trace made from columns is finished: no rows can be appended")
-        self._rows.append(row)
-        self._columns = None
-
-    def __len__(self) -> int:
-        return len(self._rows) if self._length is None else self._length
-
-    def columns(self) -> dict[str, NDArray[np.generic]]:
-        """Name -> numpy array (ints, floats, or str objects for ids/labels); read-only, shared by callers."""
-        if self._columns is None:
-            self._columns = self._make_columns()
-        return dict(self._columns)
-
-    def _make_columns(self) -> dict[str, NDArray[np.generic]]:
-        out: dict[str, NDArray[np.generic]] = {}
-        get = operator.attrgetter(*TRACE_COLUMNS)
-        transposed = list(zip(*map(get, self._rows), strict=True)) if self._rows else [()] * len(TRACE_COLUMNS)
-        for c, vals in zip(TRACE_COLUMNS, transposed, strict=True):
-            if c in ("step", "lane_change", "lane"):
-                out[c] = np.asarray(vals, dtype=np.int64)
-            elif c in ("vehicle", "role", "phase", "status"):
-                out[c] = np.asarray(vals, dtype=object)
-            else:
-                out[c] = np.asarray(vals, dtype=np.float64)
-            out[c].flags.writeable = False
-        return out
-
-
-@dataclass(frozen=True, eq=False)
-class RunResult:
-    scenario_name: str
-    outcomes: tuple[LaneChangeOutcome, ...]
-    events: tuple[Event, ...]
-    trace: Trace
-    steps: int
-    end_t_s: float
-    wall_time_s: float = 0.0  # not part of any comparison
-
-    @property
-    def completed(self) -> bool:
-        return all(o.status == "completed" for o in self.outcomes)
-
-    def trace_columns(self) -> dict[str, NDArray[np.generic]]:
-        return self.trace.columns()
-
-
-@dataclass
-class _Chdv:
-    id: str
-    role: str
-    lane_change: int
-    lane: int
-    profile: CooperationProfile
-    x: float
-    v: float
-    # the input applied last step [m/s^2]; before its lane change a CHDV cruises at its initial speed (0),
-    # as the TCAV does: its first step's jerk (trace, MPC jerk term) is counted from 0
-    a_prev: float = 0.0
-
-    @property
-    def state(self) -> FloatArray:
-        return np.array([self.x, self.v])
-
-
-@dataclass
-class _Option:
-    name: str
-    plan: TcavPlan
-    aborting: bool
-    near: dict[str, ChdvSolution]
-    ok: bool
-    score: float
-
-
-def _waiting_references(hold: TcavPlan, start: TcavPlan) -> dict[str, TcavPlan]:
-    """What the near CHDVs refer to while the TCAV waits.
-
-    Each is held to the more demanding of the TCAV's two futures: keeping its
-    lane at constant speed (``hold``), or starting the lane change now
-    (``start``, accelerating). FHDV1 gets the elementwise minimum of position
-    and speed, PHDV1 the maximum; the lateral position is the waiting TCAV's
-    (its own lane, so the buffer-circle rows are inactive). This makes the
-    CHDVs open the gap the *manoeuvre* needs, not only the one the waiting
-    TCAV needs.
+    ``observers[i]`` (if any) sees run ``i``'s steps and events as they come. ``backend`` replaces the
+    one the scenarios' ``solver`` section names (for tests: e.g. one that fails on purpose).
+    ``events=False``: the results hold no events, and their messages are never written (sweeps).
+    ``stats``: the QP solves' cost is added to it (benchmarks).
     """
+    if width < 1:
+        raise ValueError(f"width must be >= 1, got {width}")
+    obs = list(observers) if observers is not None else [None] * len(scenarios)
+    if len(obs) != len(scenarios):
+        raise ValueError(f"{len(obs)} observers for {len(scenarios)} scenarios")
+    groups: dict[tuple[tuple[str, Any], ...], list[int]] = {}
+    for i, sc in enumerate(scenarios):
+        groups.setdefault(batch_key(sc), []).append(i)
+    results: list[RunResult | None] = [None] * len(scenarios)
+    for members in groups.values():
+        for start in range(0, len(members), width):
+            chunk = members[start : start + width]
+            sc = scenarios[chunk[0]]
+            solver = backend or make_backend(sc.solver.backend, sc.solver.options_dict())
+            before = dataclasses.replace(solver.stats)
+            done = _Batch([scenarios[i] for i in chunk], [obs[i] for i in chunk], solver, events).run()
+            if stats is not None:
+                stats.add(
+                    SolveStats(
+                        *(getattr(solver.stats, f) - getattr(before, f) for f in ("qps", "setups", "solve_time_s"))
+                    )
+                )
+            for i, r in zip(chunk, done, strict=True):
+                results[i] = r
+    return [r for r in results if r is not None]
 
-    def bound(pick: Callable[[FloatArray, FloatArray], FloatArray]) -> TcavPlan:
-        x, v = pick(hold.x_m, start.x_m), pick(hold.v_mps, start.v_mps)
-        return TcavPlan(None, 0.0, True, 0.0, 0.0, x, hold.y_m, hold.heading_rad, v)
 
-    lo, hi = bound(np.minimum), bound(np.maximum)
-    return {"FHDV1": lo, "PHDV1": hi}
+def run_scenario(scenario: Scenario, observer: Observer | None = None, *, solver: QPBackend | None = None) -> RunResult:
+    """Run the whole lane-change sequence of ``scenario`` in closed loop: a batch of one."""
+    return run_batch([scenario], [observer], backend=solver)[0]
 
 
-def run_scenario(scenario: Scenario, observer: Observer | None = None, *, solver: SolvesQP | None = None) -> RunResult:
-    """Run the whole lane-change sequence of ``scenario`` in closed loop.
+class _Batch:
+    """The runs of one batch: the loop's state as arrays over the runs (index ``i``, ROLES order for CHDVs)."""
 
-    ``solver`` replaces the one built from ``scenario.solver`` (for tests,
-    e.g. a solver that fails on purpose).
-    """
-    return _Run(scenario, observer or NullObserver(), solver).run()
-
-
-class _Run:
-    def __init__(self, scenario: Scenario, observer: Observer, solver: SolvesQP | None = None) -> None:
-        self.sc = scenario
-        self.obs = observer
-        self.tau = scenario.timing.step_s
-        self.mpc = ChdvMpc(scenario)
-        self.solver: SolvesQP = solver or QPSolver(scenario.solver.backend, scenario.solver.options_dict())
-        lim, ctl = scenario.limits, scenario.controller
-        self.a_cap = lim.a_max_lane_change_mps2 if ctl.tcav_accel_mps2 is None else ctl.tcav_accel_mps2
-        self.a_lc = self.a_cap  # this lane change's TCAV acceleration, set when it is planned
-        self.a_brake = -abs(lim.a_max_lane_change_mps2)  # comfortable fallback braking [m/s^2]
-        self.a_emergency = lim.d_max_mps2  # emergency braking [m/s^2]
-        R, m = scenario.vehicle.buffer_radius_m, ctl.circle_margin_m
-        self.pparams = PlannerParams(
-            tau_s=self.tau,
-            Np=scenario.timing.prediction_horizon,
-            a_lat_max_mps2=lim.a_lat_max_mps2,
-            end_gap_m=max(scenario.safety.l1_m, 2.0 * R + m),
+    def __init__(self, scenarios: list[Scenario], observers: list[Observer | None], backend: QPBackend, events: bool):
+        self.scs, self.observers, self.backend, self.keep_events = scenarios, observers, backend, events
+        self.effort = any(o is not None for o in observers)
+        sc = scenarios[0]  # every field read from it is the same for the whole batch (batch_key)
+        self.B = B = len(scenarios)
+        self.tau = sc.timing.step_s
+        self.road, self.safety, self.controller = sc.road, sc.safety, sc.controller
+        self.mpc = ChdvMpc(sc)
+        self.Np = self.mpc.Np
+        lim = sc.limits
+        self.a_cap = (
+            lim.a_max_lane_change_mps2 if sc.controller.tcav_accel_mps2 is None else sc.controller.tcav_accel_mps2
         )
-        self.max_wait_steps = round(scenario.timing.max_wait_s / self.tau)
-        self.max_steps = round(scenario.timing.max_time_s / self.tau)
+        self.accels = {"hold": 0.0, "brake": -abs(lim.a_max_lane_change_mps2), "emergency": lim.d_max_mps2}
+        self.a_lat_max = lim.a_lat_max_mps2
+        self.params = PlannerParams(
+            self.tau,
+            self.Np,
+            lim.a_lat_max_mps2,
+            required_gap_m(sc.safety.l1_m, sc.vehicle.buffer_radius_m, sc.controller.circle_margin_m),
+        )
+        self.max_wait_steps = round(sc.timing.max_wait_s / self.tau)
+        self.max_steps = round(sc.timing.max_time_s / self.tau)
+        self.max_time_s, self.max_wait_s = sc.timing.max_time_s, sc.timing.max_wait_s
         self.step = 0
-        self.events: list[Event] = []
-        self.trace = Trace()
-        self.tcav_a_prev = 0.0
-        self._y_target = 0.0
-        self._effort: dict[str, list[float]] = {}  # role -> [QPs, iterations, solve time s] this step
+        self.speeds: list[SpeedDraw] = [draw_speeds(s) for s in scenarios]
+        # the TCAVs
+        self.origin = np.array([s.cav.lane for s in scenarios], dtype=np.int64)
+        self.x, self.y = np.zeros(B), np.asarray(self.road.lane_center_y_m(self.origin), dtype=np.float64)
+        self.v = np.array([sp.tcav_mps for sp in self.speeds], dtype=np.float64)
+        self.heading, self.tcav_a_prev, self.a_lc = np.zeros(B), np.zeros(B), np.full(B, self.a_cap)
+        self.lc = np.zeros(B, dtype=np.int64)  # current lane change
+        self.y_target, self.y_origin = np.zeros(B), np.zeros(B)
+        self.phase, self.wait_steps = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
+        self.kept = hold_lane(self.x, self.y, self.v, np.zeros(B), self.params)  # the path being followed
+        self.abort_end = np.full(B, math.nan)  # end point of the path back (NaN: none)
+        # the CHDVs of each run's current lane change
+        self.cx, self.cv, self.c_aprev = np.zeros((B, 4)), np.zeros((B, 4)), np.zeros((B, 4))
+        self.c_lane = np.zeros(B, dtype=np.int64)
+        self.c_ids = np.empty((B, 5), dtype=object)  # TCAV, then ROLES
+        self.c_ids[:, 0] = [s.cav.id for s in scenarios]
+        self.profiles: list[CooperationProfile] = []  # the distinct profiles of the batch
+        self.p_code = np.zeros((B, 4), dtype=np.int64)  # run, role -> index in profiles
+        self.p_lo, self.p_hi = np.zeros((B, 4)), np.zeros((B, 4))  # the profiles' input ranges
+        # this lane change's statistics
+        self.min_dist = np.full((B, 4), math.inf)
+        self.qp_solved, self.qp_failed = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
+        self.relaxations, self.fallbacks = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
+        self.jerk_chdv, self.jerk_tcav = np.zeros(B), np.zeros(B)
+        self.spent = np.zeros((B, 4, 3))  # this step's QPs, iterations and solve time per role (observers)
+        self.outcomes: list[list[LaneChangeOutcome]] = [[] for _ in range(B)]
+        self.events: list[list[Event]] = [[] for _ in range(B)]
+        self.active, self.end_step = np.ones(B, dtype=bool), np.zeros(B, dtype=np.int64)
+        self._blocks: list[dict[str, NDArray[Any]]] = []  # trace rows, appended in each run's order
 
-    # ---- helpers --------------------------------------------------------------------------------
+    # ---- small helpers -----------------------------------------------------------------------------
     @property
     def t(self) -> float:
         return self.step * self.tau
 
-    def _event(self, kind: EventKind, level: EventLevel, message: str, lc: int, vehicle: str = "") -> None:
-        ev = Event(kind, self.step, self.t, level, message, lc, vehicle)
-        self.events.append(ev)
-        self.obs.on_event(ev)
+    def _event(self, i: int, kind: EventKind, level: EventLevel, message: str, vehicle: str = "") -> None:
+        if not self.keep_events:
+            return
+        ev = Event(kind, self.step, self.t, level, message, int(self.lc[i]), vehicle)
+        self.events[i].append(ev)
+        observer = self.observers[i]
+        if observer is not None:
+            observer.on_event(ev)
 
-    def _count(self, role: str, sol: ChdvSolution, out: LaneChangeOutcome) -> None:
-        effort = self._effort.setdefault(role, [0, 0, 0.0])
-        for _, r in sol.attempts:
-            if r.solved:
-                out.qp_solved += 1
-            else:
-                out.qp_failed += 1
-            effort[0] += 1
-            effort[1] += r.iterations or 0
-            effort[2] += r.solve_time_s
+    def _rows(self, idx: IntArray, n_per: int, cols: dict[str, NDArray[Any]]) -> None:
+        """Append trace rows: ``n_per`` rows per run of ``idx``, each column ``(len(idx), n_per)``."""
+        block = {c: np.array(v).reshape(-1) for c, v in cols.items()}  # copies: the state arrays change
+        block["_run"] = np.repeat(idx, n_per)
+        self._blocks.append(block)
 
-    def _apply_events(self, sol: ChdvSolution, c: _Chdv, out: LaneChangeOutcome, lc: int) -> None:
-        """Events and counters for a solution that is *applied*."""
-        for level, r in sol.attempts:
-            if r.status not in (QPStatus.SOLVED, QPStatus.INFEASIBLE):
-                self._event(
-                    "solver_failure",
-                    "error",
-                    f"{c.role} QP level {level}: {r.status.value} {r.message}".strip(),
-                    lc,
-                    c.id,
-                )
-        if sol.level == 3:
-            out.fallbacks += 1
-            self._event(
-                "fallback",
-                "error",
-                f"{c.role}: no QP solution, clearance fallback input {sol.U[0]:.2f} m/s^2",
-                lc,
-                c.id,
-            )
-        elif sol.level >= 1:
-            out.relaxations += 1
-            what = "velocity rows softened" if sol.level == 1 else "gap rows softened"
-            self._event("fallback", "warn", f"{c.role}: relaxed to level {sol.level} ({what})", lc, c.id)
+    def _state(self, idx: IntArray, role: int) -> FloatArray:
+        return np.stack([self.cx[idx, role], self.cv[idx, role]], axis=1)
 
-    # ---- MPC calls ------------------------------------------------------------------------------
-    def _near_problems(self, chdvs: dict[str, _Chdv], plan: TcavPlan | dict[str, TcavPlan]) -> dict[str, ChdvProblem]:
-        out = {}
-        for near, far in (("FHDV1", "FHDV2"), ("PHDV1", "PHDV2")):
-            c, f = chdvs[near], chdvs[far]
-            p = plan[near] if isinstance(plan, dict) else plan
-            other = chdvs["PHDV1" if near == "FHDV1" else "FHDV1"]
-            out[near] = self.mpc.near_problem(
-                near,
-                c.profile,
-                c.state,
-                p.x_m,
-                p.v_mps,
-                p.y_m,
-                lane_center_y_m(self.sc, c.lane),
-                f.state,
-                f.profile,
-                other.state,
-                self._applied_input(c),
-            )
-        return out
+    def _solve(self, pb: Problems, role: int, first: int, last: int, fallback: bool) -> Solutions:
+        """The ladder for ``pb``; every QP it solves is counted for its run (and, observed, its effort)."""
+        s = solve_ladder(self.mpc, self.backend, pb, self.profiles, first, last, fallback, self.effort)
+        self.qp_solved[pb.runs] += s.solved
+        self.qp_failed[pb.runs] += s.failed
+        if self.effort:
+            self.spent[pb.runs, role] += np.stack([s.solved + s.failed, s.iterations, s.seconds], axis=1)
+        return s
 
-    def _applied_input(self, c: _Chdv) -> float | None:
-        """The input applied last step, for the MPC's jerk term (``controller.jerk_from_applied_input``)."""
-        return c.a_prev if self.sc.controller.jerk_from_applied_input else None
-
-    def _solve_near(
-        self,
-        chdvs: dict[str, _Chdv],
-        plan: TcavPlan | dict[str, TcavPlan],
-        first: int,
-        last: int,
-        out: LaneChangeOutcome,
-    ) -> tuple[dict[str, ChdvProblem], dict[str, ChdvSolution]]:
-        pbs = self._near_problems(chdvs, plan)
-        sols = {r: self.mpc.solve(pb, self.solver, first, last, fallback=last >= 2) for r, pb in pbs.items()}
-        for role, s in sols.items():
-            self._count(role, s, out)
-        return pbs, sols
-
-    def _solve_far(
-        self, chdvs: dict[str, _Chdv], near: dict[str, ChdvSolution], out: LaneChangeOutcome
-    ) -> dict[str, ChdvSolution]:
-        sols = {}
-        for near_role, far_role in (("FHDV1", "FHDV2"), ("PHDV1", "PHDV2")):
-            f, n = chdvs[far_role], near[near_role]
-            pb = self.mpc.far_problem(far_role, f.profile, f.state, n.x_m, n.v_mps, self._applied_input(f))
-            sols[far_role] = self.mpc.solve(pb, self.solver, 0, 1, fallback=True)
-            self._count(far_role, sols[far_role], out)
-        return sols
-
-    def _short_gaps(self, chdvs: dict[str, _Chdv], pose: Pose) -> str:
-        """Which hard gaps (l1 TCAV-near, l2 near-far) the *current* state misses ("" if none)."""
-        l1, l2 = self.sc.safety.l1_m, self.sc.safety.l2_m
-        x = {r: c.x for r, c in chdvs.items()}
-        gaps = {
-            "FHDV1": (pose.x_m - x["FHDV1"], l1),
-            "PHDV1": (x["PHDV1"] - pose.x_m, l1),
-            "FHDV2": (x["FHDV1"] - x["FHDV2"], l2),
-            "PHDV2": (x["PHDV2"] - x["PHDV1"], l2),
-        }
-        return ", ".join(r for r, (g, lim) in gaps.items() if g < lim)
-
-    # ---- the fallback -------------------------------------------------------------------------------
-    def _score(self, pbs: dict[str, ChdvProblem], sols: dict[str, ChdvSolution]) -> float:
-        """Predicted clearance [m]: the worst margin of the near CHDVs' predicted states to their
-        TCAV rows (gap l1, circles) and to their hard same-lane/secondary rows (>= 0: all met)."""
-        return min(
-            min(self.mpc.clearance(pbs[r], s.x_m), self.mpc.lane_clearance(pbs[r], s.x_m)) for r, s in sols.items()
-        )
-
-    def _evaluate(
-        self, name: str, chdvs: dict[str, _Chdv], plan: TcavPlan, aborting: bool, out: LaneChangeOutcome
-    ) -> _Option:
-        """Near QPs for one TCAV option: levels 0..1; if not solved, level 2 / fallback inputs for the score."""
-        pbs, sols = self._solve_near(chdvs, plan, 0, 1, out)
-        ok = all(s.level >= 0 for s in sols.values())
-        if not ok:
-            pbs, sols = self._solve_near(chdvs, plan, 2, 2, out)
-        return _Option(name, plan, aborting, sols, ok, self._score(pbs, sols))
-
-    def _fallback(
-        self,
-        chdvs: dict[str, _Chdv],
-        pose: Pose,
-        path: CubicPath,
-        aborting: bool,
-        abort_end: float | None,
-        y_origin: float,
-        nominal: _Option,
-        out: LaneChangeOutcome,
-    ) -> _Option:
-        """Choose the TCAV's action when a near QP has no solution with its hard rows.
-
-        Options, in order of preference: the nominal plan (with the near
-        CHDVs' gap-softened or fallback inputs); keep the path and hold
-        speed; keep the path and brake (``-a_max^L``); keep the path and
-        brake hard (``d_max``); abort to the original lane centre (only if
-        ``controller.abort_on_infeasible``) holding speed, braking, braking
-        hard, accelerating; and only while the TCAV has covered
-        less than ``ABORT_MAX_PROGRESS`` of the lateral distance: past that
-        point going back takes longer than going on, and the squeeze that
-        caused the failure keeps closing meanwhile. The first option whose near QPs solve
-        with their hard rows, or whose predicted clearance (:meth:`_score`)
-        is >= 0, wins; if none, the option with the largest predicted
-        clearance wins. Once aborting, only the abort options remain.
-        """
-        specs: list[tuple[str, bool, float]] = []
-        if not aborting:
-            specs += [("hold", False, 0.0), ("brake", False, self.a_brake), ("brake_hard", False, self.a_emergency)]
-        progress = abs(pose.y_m - y_origin) / max(abs(self._y_target - y_origin), 1e-9)
-        if aborting or (self.sc.controller.abort_on_infeasible and progress < ABORT_MAX_PROGRESS):
-            specs += [
-                ("abort_hold", True, 0.0),
-                ("abort_brake", True, self.a_brake),
-                ("abort_brake_hard", True, self.a_emergency),
-                ("abort_accelerate", True, self.a_lc),
-            ]
-        if aborting:
-            specs = [s for s in specs if s[0] != "abort_hold"]  # abort_hold is the nominal then
-        if nominal.score >= 0.0:
-            return nominal
-        options = [nominal]
-        for name, to_origin, a in specs:
-            if to_origin:
-                prev = abort_end if aborting else None
-                plan = plan_lane_change(pose, y_origin, a, self.pparams, previous_end_x_m=prev)
-            else:
-                plan = path_plan(pose, path, a, self.pparams)
-            opt = self._evaluate(name, chdvs, plan, to_origin, out)
-            if opt.ok or opt.score >= 0.0:
-                return opt
-            options.append(opt)
-        return max(options, key=lambda o: o.score)
-
-    # ---- recording ------------------------------------------------------------------------------
-    def _rows(
-        self,
-        lc: int,
-        phase: str,
-        pose: Pose,
-        tcav_a: float,
-        tcav_status: str,
-        tcav_lane: int,
-        chdvs: dict[str, _Chdv],
-        sols: dict[str, ChdvSolution],
-    ) -> list[VehicleRow]:
-        rows = [
-            VehicleRow(
-                self.step,
-                self.t,
-                self.sc.cav.id,
-                "TCAV",
-                lc,
-                tcav_lane,
-                phase,
-                pose.x_m,
-                pose.y_m,
-                pose.v_mps,
-                tcav_a,
-                (tcav_a - self.tcav_a_prev) / self.tau,
-                pose.heading_rad,
-                0.0,
-                tcav_status,
-            )
-        ]
-        labels = {0: "solved", 1: "relaxed_velocity", 2: "relaxed_gap", 3: "fallback_input"}
-        for role in ROLES:
-            c, s = chdvs[role], sols[role]
-            a = float(s.U[0])
-            prev = c.a_prev
-            y = lane_center_y_m(self.sc, c.lane)
-            rows.append(
-                VehicleRow(
-                    self.step,
-                    self.t,
-                    c.id,
-                    role,
-                    c.lane_change,
-                    c.lane,
-                    phase,
-                    c.x,
-                    y,
-                    c.v,
-                    a,
-                    (a - prev) / self.tau,
-                    0.0,
-                    float(s.velocity_slack_mps[0]),
-                    labels[s.level],
-                )
-            )
-        return rows
-
-    def _record(
-        self, rows: Sequence[VehicleRow], lc: int, phase: str, plan: TcavPlan, sols: dict[str, ChdvSolution]
-    ) -> None:
-        for r in rows:
-            self.trace.append(r)
-        end = plan.path.end_x_m if plan.path is not None else math.nan
-        predicted = {r: s.x_m for r, s in sols.items()}
-        effort = {r: QpEffort(int(n), int(it), t) for r, (n, it, t) in self._effort.items()}
-        self._effort = {}
-        self.obs.on_step(
-            StepRecord(self.step, self.t, lc, phase, tuple(rows), plan.x_m, plan.y_m, end, predicted, effort)
-        )
-
-    # ---- the run --------------------------------------------------------------------------------
-    def run(self) -> RunResult:
-        wall0 = time.perf_counter()
-        speeds = draw_speeds(self.sc)
-        lane0 = self.sc.cav.lane
-        pose = Pose(0.0, lane_center_y_m(self.sc, lane0), speeds.tcav_mps, 0.0)
-        outcomes: list[LaneChangeOutcome] = []
-        origin = lane0
-        stopped = False
-        last = 0
-        for j, lc in enumerate(self.sc.lane_changes):
-            out = LaneChangeOutcome(index=j, target_lane=lc.target_lane)
-            outcomes.append(out)
-            if stopped:
-                out.reason = "an earlier lane change did not complete"
-                continue
-            last = j
-            pose = self._lane_change(j, origin, pose, speeds, out)
-            if out.status != "completed":
-                stopped = True
-            else:
-                origin = lc.target_lane
-        # the TCAV's final state
-        final = VehicleRow(
-            self.step,
-            self.t,
-            self.sc.cav.id,
-            "TCAV",
-            last,
-            origin,
-            "final",
-            pose.x_m,
-            pose.y_m,
-            pose.v_mps,
-            0.0,
-            0.0,
-            pose.heading_rad,
-            0.0,
-            "final",
-        )
-        self.trace.append(final)
-        return RunResult(
-            self.sc.name,
-            tuple(outcomes),
-            tuple(self.events),
-            self.trace,
-            self.step,
-            self.t,
-            time.perf_counter() - wall0,
-        )
-
-    def _plan_to(
-        self, pose: Pose, y_target: float, chdvs: dict[str, _Chdv], previous_end_x_m: float | None = None
-    ) -> TcavPlan:
-        """The TCAV's lane-change plan towards ``y_target`` in the window of the near CHDVs (Figure 5)."""
-        near = (chdvs["FHDV1"].x, chdvs["FHDV1"].v), (chdvs["PHDV1"].x, chdvs["PHDV1"].v)
-        return plan_lane_change(pose, y_target, self.a_lc, self.pparams, *near, previous_end_x_m=previous_end_x_m)
-
-    def _lane_change(self, j: int, origin: int, pose: Pose, speeds: SpeedDraw, out: LaneChangeOutcome) -> Pose:
-        sc = self.sc
+    # ---- lane changes ------------------------------------------------------------------------------
+    def _begin(self, i: int) -> None:
+        """Start lane change ``lc[i]`` of run ``i``: place its CHDVs around the TCAV."""
+        sc = self.scs[i]
+        j = int(self.lc[i])
         lc = sc.lane_changes[j]
-        speed_ref = None if j == 0 or sc.controller.later_lane_speeds == "traffic" else pose.v_mps
-        chdvs = {
-            r: _Chdv(i.id, r, j, i.lane, i.profile, i.x_m, i.v_mps)
-            for r, i in place_chdvs(sc, j, pose.x_m, speeds, speed_ref).items()
-        }
-        y_target = lane_center_y_m(sc, lc.target_lane)
-        self._y_target = y_target
-        y_origin = lane_center_y_m(sc, origin)
-        phase = "waiting"
-        wait_steps = 0
-        path: CubicPath | None = None
-        abort_end: float | None = None
-        min_dist = dict.fromkeys(ROLES, math.inf)
-        while True:
-            if self.step >= self.max_steps:
-                out.status, out.reason = "failed", f"time limit {sc.timing.max_time_s:g} s reached ({phase})"
-                self._event("infeasible_start" if phase == "waiting" else "aborted", "error", out.reason, j)
-                break
-            for r, c in chdvs.items():
-                min_dist[r] = min(min_dist[r], math.hypot(c.x - pose.x_m, lane_center_y_m(sc, c.lane) - pose.y_m))
-            tcav_status = phase
-            if phase == "waiting":
-                if sc.controller.tcav_accel_mps2 is None:  # eq. 3, capped by a_max^L
-                    self.a_lc = lane_change_acceleration(
-                        pose.v_mps, y_target - pose.y_m, sc.limits.a_lat_max_mps2, self.tau, self.a_cap
-                    )
-                plan = self._plan_to(pose, y_target, chdvs)
-                feasible, why = False, "window empty"
-                short = self._short_gaps(chdvs, pose)
-                if short:
-                    why = f"gaps below l1/l2 now ({short})"
-                elif plan.window_ok:
-                    _, near = self._solve_near(chdvs, plan, 0, 0, out)
-                    bad = [r for r, s in near.items() if s.level != 0]
-                    feasible = not bad
-                    why = f"near QP infeasible ({', '.join(bad)})"
-                if feasible:
-                    out.feasible_first_try = wait_steps == 0
-                    out.became_feasible = True
-                    out.waited_s = wait_steps * self.tau
-                    out.start_t_s = self.t
-                    self._event("feasible", "info", f"lane change {j} feasible after {out.waited_s:g} s", j)
-                    self._event(
-                        "lane_change_started",
-                        "info",
-                        f"to lane {lc.target_lane}, end x {plan.path.end_x_m if plan.path else pose.x_m:.1f} m",
-                        j,
-                    )
-                    phase, path, tcav_status = "changing", plan.path, "changing"
-                else:
-                    if wait_steps >= self.max_wait_steps:
-                        out.status = "failed"
-                        out.waited_s = wait_steps * self.tau
-                        out.reason = f"not feasible within {sc.timing.max_wait_s:g} s ({why})"
-                        self._event("infeasible_start", "error", out.reason, j)
-                        break
-                    if wait_steps == 0:
-                        self._event("infeasible_start", "warn", f"lane change {j} not feasible: {why}", j)
-                    else:
-                        self._event("waiting", "info", f"waiting {wait_steps * self.tau:g} s: {why}", j)
-                    lc_plan = plan
-                    plan = hold_lane(pose, self.pparams)
-                    _, near = self._solve_near(chdvs, _waiting_references(plan, lc_plan), 0, 2, out)
-                    wait_steps += 1
-            else:
-                aborting = phase == "aborting"
-                assert path is not None
-                if aborting:
-                    plan = plan_lane_change(pose, y_origin, 0.0, self.pparams, previous_end_x_m=abort_end)
-                else:
-                    plan = self._plan_to(pose, y_target, chdvs, previous_end_x_m=path.end_x_m)
-                _, near = self._solve_near(chdvs, plan, 0, 1, out)
-                if any(s.level < 0 for s in near.values()):
-                    failed = ", ".join(f"{r}: {s.attempts[-1][1].status.value}" for r, s in near.items() if s.level < 0)
-                    self._event("solver_failure", "warn", f"near QP not solved mid-manoeuvre ({failed})", j)
-                    pbs2, near2 = self._solve_near(chdvs, plan, 2, 2, out)
-                    nominal = _Option("nominal", plan, aborting, near2, False, self._score(pbs2, near2))
-                    cur_path = plan.path if plan.path is not None else path
-                    choice = self._fallback(chdvs, pose, cur_path, aborting, abort_end, y_origin, nominal, out)
-                    out.fallbacks += 1
-                    safe = choice.ok or choice.score >= 0.0
-                    self._event(
-                        "fallback",
-                        "warn" if safe else "error",
-                        f"TCAV {choice.name} (near QPs {'solved' if choice.ok else 'not solved'}, "
-                        f"predicted clearance {choice.score:.2f} m)",
-                        j,
-                        sc.cav.id,
-                    )
-                    plan, near = choice.plan, choice.near
-                    tcav_status = f"fallback_{choice.name}"
-                    if choice.aborting and not aborting:
-                        phase = "aborting"
-                        self._event("aborted", "warn", f"lane change {j} aborted back to lane {origin}", j)
-                if phase == "aborting":
-                    abort_end = plan.path.end_x_m if plan.path is not None else abort_end
-                if plan.path is not None:
-                    path = plan.path
-            far = self._solve_far(chdvs, near, out)
-            sols = {**near, **far}
-            for r in ROLES:
-                self._apply_events(sols[r], chdvs[r], out, j)
-            tcav_a = max(plan.accel_mps2, -pose.v_mps / self.tau)
-            rows = self._rows(j, phase, pose, tcav_a, tcav_status, origin, chdvs, sols)
-            self._record(rows, j, phase, plan, sols)
-            for row in rows:
-                if row.role == "TCAV":
-                    out.tcav_max_abs_jerk_mps3 = max(out.tcav_max_abs_jerk_mps3, abs(row.jerk))
-                else:
-                    out.max_abs_jerk_mps3 = max(out.max_abs_jerk_mps3, abs(row.jerk))
-            # advance every vehicle by tau
-            self.tcav_a_prev = tcav_a
-            pose = advance(pose, plan.path if phase != "waiting" else None, tcav_a, self.tau)
-            for r, c in chdvs.items():
-                u = float(sols[r].U[0])
-                c.x, c.v = c.x + c.v * self.tau + 0.5 * u * self.tau**2, c.v + u * self.tau
-                c.a_prev = u
-            self.step += 1
-            target = y_target if phase == "changing" else y_origin
-            if (
-                phase != "waiting"
-                and abs(pose.y_m - target) <= COMPLETION_Y_TOL_M
-                and abs(pose.heading_rad) <= COMPLETION_HEADING_TOL_RAD
-            ):
-                pose = Pose(pose.x_m, target, pose.v_mps, 0.0)
-                out.end_t_s = self.t
-                out.duration_s = self.t - out.start_t_s
-                if phase == "changing":
-                    out.status, out.reason = "completed", ""
-                    self._event("completed", "info", f"lane change {j} completed in {out.duration_s:.1f} s", j)
-                else:
-                    out.status, out.reason = "aborted", "no safe continuation; returned to the original lane"
-                    self._event("aborted", "warn", f"lane change {j} aborted after {out.duration_s:.1f} s", j)
-                break
+        self.outcomes[i].append(LaneChangeOutcome(index=j, target_lane=lc.target_lane))
+        speed_ref = None if j == 0 or self.controller.later_lane_speeds == "traffic" else float(self.v[i])
+        placed = place_chdvs(sc, j, float(self.x[i]), self.speeds[i], speed_ref)
+        for r, role in enumerate(ROLES):
+            c = placed[role]
+            self.cx[i, r], self.cv[i, r] = c.x_m, c.v_mps
+            self.c_ids[i, r + 1] = c.id
+            self.p_lo[i, r], self.p_hi[i, r] = c.profile.d_max_mps2, c.profile.a_max_mps2
+            if c.profile not in self.profiles:
+                self.profiles.append(c.profile)
+            self.p_code[i, r] = self.profiles.index(c.profile)
+        self.c_aprev[i] = 0.0  # before its lane change a CHDV cruised (a = 0), as the TCAV did
+        self.c_lane[i] = lc.target_lane
+        self.y_target[i] = self.road.lane_center_y_m(lc.target_lane)
+        self.y_origin[i] = self.road.lane_center_y_m(self.origin[i])
+        self.phase[i], self.wait_steps[i], self.abort_end[i] = WAITING, 0, math.nan
+        self.min_dist[i] = math.inf
+        self.qp_solved[i] = self.qp_failed[i] = self.relaxations[i] = self.fallbacks[i] = 0
+        self.jerk_chdv[i] = self.jerk_tcav[i] = 0.0
+
+    def _released_rows(self, i: int) -> None:
+        """The last rows of lane change ``lc[i]``'s CHDVs (phase ``released``)."""
+        n = 4
+        zeros = np.zeros(n)
+        self._rows(
+            np.array([i]),
+            n,
+            {
+                "step": np.full(n, self.step, dtype=np.int64),
+                "t": np.full(n, self.t),
+                "vehicle": self.c_ids[i, 1:],
+                "role": _ROLE_NAMES[1:],
+                "lane_change": np.full(n, self.lc[i], dtype=np.int64),
+                "lane": np.full(n, self.c_lane[i], dtype=np.int64),
+                "phase": np.full(n, "released", dtype=object),
+                "x": self.cx[i].copy(),
+                "y": np.full(n, self.road.lane_center_y_m(float(self.c_lane[i]))),
+                "v": self.cv[i].copy(),
+                "a": zeros,
+                "jerk": zeros,
+                "heading": zeros,
+                "slack": zeros,
+                "status": np.full(n, "released", dtype=object),
+            },
+        )
+
+    def _final_row(self, i: int) -> None:
+        """The TCAV's final state (phase ``final``)."""
+        z = np.zeros(1)
+        self._rows(
+            np.array([i]),
+            1,
+            {
+                "step": np.array([self.step], dtype=np.int64),
+                "t": np.array([self.t]),
+                "vehicle": self.c_ids[i, :1],
+                "role": _ROLE_NAMES[:1],
+                "lane_change": np.array([self.lc[i]], dtype=np.int64),
+                "lane": np.array([self.origin[i]], dtype=np.int64),
+                "phase": np.array(["final"], dtype=object),
+                "x": self.x[i : i + 1].copy(),
+                "y": self.y[i : i + 1].copy(),
+                "v": self.v[i : i + 1].copy(),
+                "a": z,
+                "jerk": z,
+                "heading": self.heading[i : i + 1].copy(),
+                "slack": z,
+                "status": np.array(["final"], dtype=object),
+            },
+        )
+
+    def _end(self, i: int) -> None:
+        """After lane change ``lc[i]`` stopped (completed, failed, aborted): its last rows and statistics; then
+        the next lane change, or the end of the run."""
+        out = self.outcomes[i][-1]
         if math.isnan(out.end_t_s):
             out.end_t_s = self.t
             if not math.isnan(out.start_t_s):
                 out.duration_s = self.t - out.start_t_s
-        # the released CHDVs' last state, and this lane change's statistics
-        for r, c in chdvs.items():
-            self.trace.append(
-                VehicleRow(
-                    self.step,
-                    self.t,
-                    c.id,
-                    r,
-                    j,
-                    c.lane,
-                    "released",
-                    c.x,
-                    lane_center_y_m(sc, c.lane),
-                    c.v,
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    "released",
+        self._released_rows(i)
+        lane_y = self.road.lane_center_y_m(float(self.c_lane[i]))
+        md = np.minimum(self.min_dist[i], np.hypot(self.cx[i] - self.x[i], lane_y - self.y[i]))
+        out.min_center_distance_m = {r: float(md[k]) for k, r in enumerate(ROLES)}
+        out.qp_solved, out.qp_failed = int(self.qp_solved[i]), int(self.qp_failed[i])
+        out.relaxations, out.fallbacks = int(self.relaxations[i]), int(self.fallbacks[i])
+        out.max_abs_jerk_mps3, out.tcav_max_abs_jerk_mps3 = float(self.jerk_chdv[i]), float(self.jerk_tcav[i])
+        sc, j = self.scs[i], int(self.lc[i])
+        if out.status == "completed":
+            self.origin[i] = sc.lane_changes[j].target_lane
+            if j + 1 < len(sc.lane_changes):
+                self.lc[i] = j + 1
+                self._begin(i)
+                return
+        for k in range(j + 1, len(sc.lane_changes)):
+            later = LaneChangeOutcome(index=k, target_lane=sc.lane_changes[k].target_lane)
+            later.reason = "an earlier lane change did not complete"
+            self.outcomes[i].append(later)
+        self._final_row(i)
+        self.active[i] = False
+        self.end_step[i] = self.step
+        self.backend.release(i)
+
+    def _fail(self, i: int, reason: str, kind: EventKind) -> None:
+        out = self.outcomes[i][-1]
+        out.status, out.reason = "failed", reason
+        self._event(i, kind, "error", reason)
+        self._end(i)
+
+    # ---- the CHDVs' problems -----------------------------------------------------------------------
+    def _near_problem(self, role: int, idx: IntArray, ref: Plans) -> Problems:
+        side, far, other = NEAR[role]
+        return self.mpc.near_problems(
+            ROLES[role],
+            side,
+            idx,
+            self.p_code[idx, role],
+            self._state(idx, role),
+            np.asarray(self.road.lane_center_y_m(self.c_lane[idx]), dtype=np.float64),
+            (ref.x, ref.v, ref.y),
+            self._state(idx, far),
+            self._state(idx, other),
+            (self.p_lo[idx, role], self.p_hi[idx, role]),
+            self.c_aprev[idx, role],
+        )
+
+    def _near(
+        self, idx: IntArray, refs: Plans | dict[int, Plans], first: int, last: int, fallback: bool
+    ) -> tuple[list[Problems], dict[int, Solutions]]:
+        """Both near CHDVs' problems for the runs ``idx`` against the TCAV's ``refs``, and their ladders."""
+        problems, sols = [], {}
+        for role in (F1, P1):
+            pb = self._near_problem(role, idx, refs[role] if isinstance(refs, dict) else refs)
+            problems.append(pb)
+            sols[role] = self._solve(pb, role, first, last, fallback)
+        return problems, sols
+
+    def _far(self, idx: IntArray, near: dict[int, Solutions]) -> dict[int, Solutions]:
+        out = {}
+        for role, (side, near_role) in FAR.items():
+            pb = self.mpc.far_problems(
+                ROLES[role],
+                side,
+                idx,
+                self.p_code[idx, role],
+                self._state(idx, role),
+                (near[near_role].x, near[near_role].v),
+                (self.p_lo[idx, role], self.p_hi[idx, role]),
+                self.c_aprev[idx, role],
+            )
+            out[role] = self._solve(pb, role, 0, 1, True)
+        return out
+
+    # ---- the TCAV's plans ----------------------------------------------------------------------------
+    def _plan(self, idx: IntArray, to_origin: bool, accel: FloatArray, prev_end: FloatArray) -> Plans:
+        """The runs' cubics to the target lane, in the near CHDVs' window (or back to the original lane, no window)."""
+        window = None
+        if not to_origin:
+            cx, cv = self.cx[idx], self.cv[idx]
+            window = Window(cx[:, F1], cv[:, F1], cx[:, P1], cv[:, P1])
+        target = self.y_origin[idx] if to_origin else self.y_target[idx]
+        return plan_lane_change(
+            self.x[idx], self.y[idx], self.v[idx], self.heading[idx], target, accel, self.params, window, prev_end
+        )
+
+    def _waiting_references(self, hold: Plans, start: Plans) -> dict[int, Plans]:
+        """What the near CHDVs refer to while the TCAV waits.
+
+        Each is held to the more demanding of the TCAV's two futures: keeping
+        its lane at constant speed (``hold``), or starting the lane change now
+        (``start``, accelerating). FHDV1 gets the elementwise minimum of
+        position and speed, PHDV1 the maximum; the lateral position is the
+        waiting TCAV's (its own lane, so the buffer-circle rows are inactive).
+        This makes the CHDVs open the gap the *manoeuvre* needs, not only the
+        one the waiting TCAV needs.
+        """
+        lo = dataclasses.replace(hold, x=np.minimum(hold.x, start.x), v=np.minimum(hold.v, start.v))
+        hi = dataclasses.replace(hold, x=np.maximum(hold.x, start.x), v=np.maximum(hold.v, start.v))
+        return {F1: lo, P1: hi}
+
+    # ---- one step ------------------------------------------------------------------------------------
+    def _step(self) -> None:
+        act = np.flatnonzero(self.active)
+        if self.step >= self.max_steps:
+            for i in act.tolist():
+                phase = str(_PHASES[self.phase[i]])
+                kind: EventKind = "infeasible_start" if phase == "waiting" else "aborted"
+                self._fail(i, f"time limit {self.max_time_s:g} s reached ({phase})", kind)
+            return
+        lane_y = self.road.lane_center_y_m(self.c_lane[act])
+        dist = np.hypot(self.cx[act] - self.x[act, None], lane_y[:, None] - self.y[act, None])
+        self.min_dist[act] = np.minimum(self.min_dist[act], dist)
+        status = _PHASES[self.phase].copy()  # the TCAV's status column: its phase at the step's start
+        waiting = act[self.phase[act] == WAITING]
+        moving = act[self.phase[act] != WAITING]
+        parts: list[Part] = []
+        if waiting.size:
+            parts += self._waiting(waiting, status)
+        if moving.size:
+            parts.append(self._manoeuvre(moving, status))
+        parts = [p for p in parts if p[0].size]
+        if not parts:
+            return
+        idx = np.concatenate([p[0] for p in parts])
+        plans = concat([p[1] for p in parts])
+        near = {r: Solutions.concat([p[2][r] for p in parts]) for r in (F1, P1)}
+        sols = {**near, **self._far(idx, near)}
+        self._apply_events(idx, sols)
+        self._advance(idx, plans, sols, status)
+
+    def _waiting(self, idx: IntArray, status: NDArray[Any]) -> list[Part]:
+        """The waiting runs: start the lane change where it is feasible; elsewhere wait, or fail at the limit."""
+        if self.controller.tcav_accel_mps2 is None:  # eq. 3, capped by a_max^L
+            y_e = np.abs(self.y_target[idx] - self.y[idx])
+            self.a_lc[idx] = lane_change_acceleration(self.v[idx], y_e, self.a_lat_max, self.tau, self.a_cap)
+        plan = self._plan(idx, False, self.a_lc[idx], np.full(len(idx), math.nan))
+        x, cx = self.x[idx], self.cx[idx]
+        l1, l2 = self.safety.l1_m, self.safety.l2_m
+        gaps = np.stack([x - cx[:, F1], cx[:, P1] - x, cx[:, F1] - cx[:, F2], cx[:, P2] - cx[:, P1]], axis=1)
+        short = gaps < np.array([l1, l1, l2, l2])
+        candidates = np.flatnonzero(~short.any(axis=1) & plan.window_ok)
+        feasible = np.zeros(len(idx), dtype=bool)
+        near0: dict[int, Solutions] = {}
+        if candidates.size:
+            _, near0 = self._near(idx[candidates], take(plan, candidates), 0, 0, False)
+            feasible[candidates] = (near0[F1].level == 0) & (near0[P1].level == 0)
+        out: list[Part] = []
+        go = np.flatnonzero(feasible)
+        if go.size:
+            out.append(
+                self._start(
+                    idx[go],
+                    take(plan, go),
+                    {r: s.take(np.searchsorted(candidates, go)) for r, s in near0.items()},
+                    status,
                 )
             )
-            min_dist[r] = min(min_dist[r], math.hypot(c.x - pose.x_m, lane_center_y_m(sc, c.lane) - pose.y_m))
-        out.min_center_distance_m = min_dist
-        return pose
+        stay = np.flatnonzero(~feasible)
+        if stay.size:
+
+            def why(n: int) -> str:
+                """Why the run at position ``stay[n]`` is not feasible (its outcome's reason, its events)."""
+                m = int(stay[n])
+                if short[m].any():
+                    return f"gaps below l1/l2 now ({', '.join(r for k, r in enumerate(_GAP_ROLES) if short[m, k])})"
+                if plan.window_ok[m]:
+                    c = int(np.searchsorted(candidates, m))
+                    return f"near QP infeasible ({', '.join(ROLES[r] for r in (F1, P1) if near0[r].level[c] != 0)})"
+                return "window empty"
+
+            out.append(self._wait(idx[stay], take(plan, stay), why))
+        return out
+
+    def _start(self, gi: IntArray, started: Plans, near: dict[int, Solutions], status: NDArray[Any]) -> Part:
+        """The runs ``gi`` start their lane change now, with the plan and near solutions of the feasibility test."""
+        for n, i in enumerate(gi.tolist()):
+            o = self.outcomes[i][-1]
+            w = int(self.wait_steps[i])
+            o.feasible_first_try, o.became_feasible = w == 0, True
+            o.waited_s, o.start_t_s = w * self.tau, self.t
+            j = int(self.lc[i])
+            if self.keep_events:
+                end = started.end_x[n] if started.has_path[n] else self.x[i]
+                self._event(i, "feasible", "info", f"lane change {j} feasible after {o.waited_s:g} s")
+                self._event(
+                    i,
+                    "lane_change_started",
+                    "info",
+                    f"to lane {self.scs[i].lane_changes[j].target_lane}, end x {end:.1f} m",
+                )
+        self.phase[gi] = CHANGING
+        status[gi] = "changing"
+        keep = np.flatnonzero(started.has_path)
+        put(self.kept, gi[keep], take(started, keep))
+        return gi, started, near
+
+    def _wait(self, wi: IntArray, start: Plans, why: Callable[[int], str]) -> Part:
+        """The runs ``wi`` are not feasible (``why(n)`` says why for ``wi[n]``): at the waiting limit they fail;
+        the others wait one step more, their CHDVs controlled against the waiting TCAV (the ladder allowed)."""
+        over = self.wait_steps[wi] >= self.max_wait_steps
+        for n in np.flatnonzero(over).tolist():
+            i = int(wi[n])
+            self.outcomes[i][-1].waited_s = int(self.wait_steps[i]) * self.tau
+            self._fail(i, f"not feasible within {self.max_wait_s:g} s ({why(n)})", "infeasible_start")
+        if self.keep_events:
+            for n in np.flatnonzero(~over).tolist():
+                i, w = int(wi[n]), int(self.wait_steps[wi[n]])
+                if w == 0:
+                    self._event(i, "infeasible_start", "warn", f"lane change {int(self.lc[i])} not feasible: {why(n)}")
+                else:
+                    self._event(i, "waiting", "info", f"waiting {w * self.tau:g} s: {why(n)}")
+        rows = np.flatnonzero(~over)
+        wi = wi[rows]
+        hold = hold_lane(self.x[wi], self.y[wi], self.v[wi], np.zeros(len(wi)), self.params)
+        _, near = self._near(wi, self._waiting_references(hold, take(start, rows)), 0, 2, True)
+        self.wait_steps[wi] += 1
+        return wi, hold, near
+
+    def _manoeuvre(self, idx: IntArray, status: NDArray[Any]) -> Part:
+        """The changing and aborting runs: replan, solve the near QPs, and where one fails, the TCAV fallback."""
+        aborting = self.phase[idx] == ABORTING
+        plans = self._replan(idx, aborting)
+        _, near = self._near(idx, plans, 0, 1, False)
+        failed = np.flatnonzero((near[F1].level < 0) | (near[P1].level < 0))
+        if failed.size:
+            choice = self._fallback(
+                idx[failed], take(plans, failed), aborting[failed], {r: near[r].take(failed) for r in (F1, P1)}
+            )
+            put(plans, failed, choice.plans)
+            for r in (F1, P1):
+                near[r].put(failed, choice.near[ROLES[r]])
+            self._chosen(idx[failed], choice, aborting[failed], status)
+        now_aborting = np.flatnonzero((self.phase[idx] == ABORTING) & plans.has_path)
+        self.abort_end[idx[now_aborting]] = plans.end_x[now_aborting]
+        keep = np.flatnonzero(plans.has_path)
+        put(self.kept, idx[keep], take(plans, keep))
+        return idx, plans, near
+
+    def _replan(self, idx: IntArray, aborting: NDArray[np.bool_]) -> Plans:
+        """Changing runs replan to the target lane keeping their end point; aborting ones back to the original
+        lane at constant speed, keeping theirs."""
+        parts, pos = [], []
+        changing = np.flatnonzero(~aborting)
+        if changing.size:
+            sub = idx[changing]
+            parts.append(self._plan(sub, False, self.a_lc[sub], self.kept.end_x[sub]))
+            pos.append(changing)
+        back = np.flatnonzero(aborting)
+        if back.size:
+            sub = idx[back]
+            parts.append(self._plan(sub, True, np.zeros(back.size), self.abort_end[sub]))
+            pos.append(back)
+        plans = concat(parts)
+        order = np.argsort(np.concatenate(pos), kind="stable")
+        return take(plans, order) if len(parts) > 1 else plans
+
+    def _fallback(
+        self, runs: IntArray, nominal: Plans, aborting: NDArray[np.bool_], near: dict[int, Solutions]
+    ) -> Choice:
+        """The TCAV's fallback for the runs ``runs`` whose near QPs failed (:mod:`cavlc.core.fallback`)."""
+        if self.keep_events:
+            for n, i in enumerate(runs.tolist()):
+                failed = ", ".join(
+                    f"{ROLES[r]}: {near[r].last_status[n].value}" for r in (F1, P1) if near[r].level[n] < 0
+                )
+                self._event(i, "solver_failure", "warn", f"near QP not solved mid-manoeuvre ({failed})")
+        problems, near2 = self._near(runs, nominal, 2, 2, True)
+        cur = dataclasses.replace(nominal)  # the path the options keep: the replanned one, else the kept one
+        no_path = np.flatnonzero(~nominal.has_path)
+        if no_path.size:
+            cur = take(nominal, np.arange(len(runs)))
+            put(cur, no_path, take(self.kept, runs[no_path]))
+        k = len(runs)
+        start = Choice(
+            take(nominal, np.arange(k)),
+            {ROLES[r]: s for r, s in near2.items()},
+            np.full(k, "nominal", dtype=object),
+            np.zeros(k, dtype=bool),
+            score(self.mpc, problems, list(near2.values())),
+            aborting.copy(),
+        )
+        span = np.maximum(np.abs(self.y_target[runs] - self.y_origin[runs]), 1e-9)
+        allowed = eligible(
+            aborting, self.controller.abort_on_infeasible, np.abs(self.y[runs] - self.y_origin[runs]) / span
+        )
+
+        def plan_option(opt: Option, here: IntArray) -> Plans:
+            sub = runs[here]
+            accel = self.a_lc[sub] if opt.accel == "lane_change" else np.full(here.size, self.accels[opt.accel])
+            if opt.to_origin:
+                prev = np.where(aborting[here], self.abort_end[sub], math.nan)
+                return self._plan(sub, True, accel, prev)
+            return follow_path(self.x[sub], self.v[sub], take(cur, here), accel, self.params)
+
+        def evaluate(sub: IntArray, plans: Plans) -> tuple[dict[str, Solutions], NDArray[np.bool_], FloatArray]:
+            problems, sols = self._near(sub, plans, 0, 1, False)
+            ok = (sols[F1].level >= 0) & (sols[P1].level >= 0)
+            bad = np.flatnonzero(~ok)
+            if bad.size:
+                _, relaxed = self._near(sub[bad], take(plans, bad), 2, 2, True)
+                for r in (F1, P1):
+                    sols[r].put(bad, relaxed[r])
+            return {ROLES[r]: s for r, s in sols.items()}, ok, score(self.mpc, problems, list(sols.values()))
+
+        return choose(start, allowed, plan_option, runs, evaluate)
+
+    def _chosen(self, runs: IntArray, choice: Choice, aborting: NDArray[np.bool_], status: NDArray[Any]) -> None:
+        """Count and tell the fallbacks chosen; the runs that now go back to their lane abort."""
+        self.fallbacks[runs] += 1
+        status[runs] = ["fallback_" + str(n) for n in choice.name]
+        for n, i in enumerate(runs.tolist()):
+            if self.keep_events:
+                safe = bool(choice.ok[n] or choice.score[n] >= 0.0)
+                solved = "solved" if choice.ok[n] else "not solved"
+                self._event(
+                    i,
+                    "fallback",
+                    "warn" if safe else "error",
+                    f"TCAV {choice.name[n]} (near QPs {solved}, predicted clearance {choice.score[n]:.2f} m)",
+                    str(self.c_ids[i, 0]),
+                )
+            if choice.to_origin[n] and not aborting[n]:
+                self.phase[i] = ABORTING
+                self._event(
+                    i, "aborted", "warn", f"lane change {int(self.lc[i])} aborted back to lane {int(self.origin[i])}"
+                )
+
+    def _apply_events(self, idx: IntArray, sols: dict[int, Solutions]) -> None:
+        """Counters and events of the solutions applied this step, roles in ROLES order."""
+        levels = np.stack([sols[r].level for r in range(4)], axis=1)
+        self.relaxations[idx] += ((levels >= 1) & (levels <= 2)).sum(axis=1)
+        self.fallbacks[idx] += (levels == 3).sum(axis=1)
+        if not self.keep_events:
+            return
+        noted = np.zeros(len(idx), dtype=bool)
+        for r in range(4):
+            noted[list(sols[r].notes)] = True
+        for n in np.flatnonzero(noted | (levels >= 1).any(axis=1)).tolist():
+            i = int(idx[n])
+            for r, role in enumerate(ROLES):
+                s, cid = sols[r], str(self.c_ids[i, r + 1])
+                for lv, st, msg in s.notes.get(n, []):
+                    self._event(i, "solver_failure", "error", f"{role} QP level {lv}: {st.value} {msg}".strip(), cid)
+                lv = int(s.level[n])
+                if lv == 3:
+                    self._event(
+                        i,
+                        "fallback",
+                        "error",
+                        f"{role}: no QP solution, clearance fallback input {s.U[n, 0]:.2f} m/s^2",
+                        cid,
+                    )
+                elif lv >= 1:
+                    what = "velocity rows softened" if lv == 1 else "gap rows softened"
+                    self._event(i, "fallback", "warn", f"{role}: relaxed to level {lv} ({what})", cid)
+
+    def _advance(self, idx: IntArray, plans: Plans, sols: dict[int, Solutions], status: NDArray[Any]) -> None:
+        """Record the step, move every vehicle by tau, and end the lane changes that are complete."""
+        tau = self.tau
+        v = self.v[idx]
+        tcav_a = np.maximum(plans.accel, -v / tau)
+        u = np.stack([sols[r].U[:, 0] for r in range(4)], axis=1)  # (k, 4)
+        tcav_jerk = (tcav_a - self.tcav_a_prev[idx]) / tau
+        chdv_jerk = (u - self.c_aprev[idx]) / tau
+        cols = self._step_rows(idx, tcav_a, u, tcav_jerk, chdv_jerk, sols, status)
+        self._rows(idx, 5, cols)
+        if self.effort:
+            self._observe(idx, plans, sols, cols)
+        self.jerk_tcav[idx] = np.maximum(self.jerk_tcav[idx], np.abs(tcav_jerk))
+        self.jerk_chdv[idx] = np.maximum(self.jerk_chdv[idx], np.abs(chdv_jerk).max(axis=1))
+        self.tcav_a_prev[idx] = tcav_a
+        on_path = (self.phase[idx] != WAITING) & plans.has_path
+        self.x[idx], self.y[idx], self.v[idx], self.heading[idx] = advance(
+            self.x[idx], self.y[idx], v, plans, on_path, tau
+        )
+        cx, cv = self.cx[idx], self.cv[idx]
+        self.cx[idx] = cx + cv * tau + 0.5 * u * tau**2  # the double integrator (eqs. 4-1, 4-3)
+        self.cv[idx] = cv + u * tau
+        self.c_aprev[idx] = u
+        self.step += 1
+        target = np.where(self.phase[idx] == CHANGING, self.y_target[idx], self.y_origin[idx])
+        done = (
+            (self.phase[idx] != WAITING)
+            & (np.abs(self.y[idx] - target) <= COMPLETION_Y_TOL_M)
+            & (np.abs(self.heading[idx]) <= COMPLETION_HEADING_TOL_RAD)
+        )
+        for n in np.flatnonzero(done).tolist():
+            self._arrive(int(idx[n]), float(target[n]))
+
+    def _arrive(self, i: int, target_y: float) -> None:
+        """Run ``i`` reached the lane centre it was heading for: its lane change completed (or aborted)."""
+        self.y[i], self.heading[i] = target_y, 0.0
+        o = self.outcomes[i][-1]
+        o.end_t_s = self.t
+        o.duration_s = self.t - o.start_t_s
+        j = int(self.lc[i])
+        if self.phase[i] == CHANGING:
+            o.status, o.reason = "completed", ""
+            self._event(i, "completed", "info", f"lane change {j} completed in {o.duration_s:.1f} s")
+        else:
+            o.status, o.reason = "aborted", "no safe continuation; returned to the original lane"
+            self._event(i, "aborted", "warn", f"lane change {j} aborted after {o.duration_s:.1f} s")
+        self._end(i)
+
+    def _step_rows(
+        self,
+        idx: IntArray,
+        tcav_a: FloatArray,
+        u: FloatArray,
+        tcav_jerk: FloatArray,
+        chdv_jerk: FloatArray,
+        sols: dict[int, Solutions],
+        status: NDArray[Any],
+    ) -> dict[str, NDArray[Any]]:
+        """The trace rows of this step, ``(k, 5)`` per column: the TCAV, then the CHDVs in ROLES order."""
+        k = len(idx)
+        col = np.column_stack
+        lane = self.c_lane[idx]
+        phase = _PHASES[self.phase[idx]]
+        return {
+            "step": np.full((k, 5), self.step, dtype=np.int64),
+            "t": np.full((k, 5), self.t),
+            "vehicle": self.c_ids[idx],
+            "role": np.broadcast_to(_ROLE_NAMES, (k, 5)),
+            "lane_change": np.repeat(self.lc[idx, None], 5, axis=1),
+            "lane": col([self.origin[idx], np.repeat(lane[:, None], 4, axis=1)]),
+            "phase": np.repeat(phase[:, None], 5, axis=1),
+            "x": col([self.x[idx], self.cx[idx]]),
+            "y": col([self.y[idx], np.repeat(self.road.lane_center_y_m(lane)[:, None], 4, axis=1)]),
+            "v": col([self.v[idx], self.cv[idx]]),
+            "a": col([tcav_a, u]),
+            "jerk": col([tcav_jerk, chdv_jerk]),
+            "heading": col([self.heading[idx], np.zeros((k, 4))]),
+            "slack": col([np.zeros(k), np.stack([sols[r].slack0 for r in range(4)], axis=1)]),
+            "status": col([status[idx], _LABELS[np.stack([sols[r].level for r in range(4)], axis=1)]]),
+        }
+
+    def _observe(self, idx: IntArray, plans: Plans, sols: dict[int, Solutions], cols: dict[str, NDArray[Any]]) -> None:
+        """Hand each observed run of ``idx`` its :class:`StepRecord`."""
+        for n, i in enumerate(idx.tolist()):
+            observer = self.observers[i]
+            if observer is None:
+                continue
+            rows = tuple(VehicleRow(*(_plain(cols[c][n, v]) for c in TRACE_COLUMNS)) for v in range(5))
+            effort = {
+                role: QpEffort(int(self.spent[i, r, 0]), int(self.spent[i, r, 1]), float(self.spent[i, r, 2]))
+                for r, role in enumerate(ROLES)
+            }
+            self.spent[i] = 0.0
+            end = float(plans.end_x[n]) if plans.has_path[n] else math.nan
+            predicted = {ROLES[r]: sols[r].x[n].copy() for r in (F1, P1, F2, P2)}
+            observer.on_step(
+                StepRecord(
+                    self.step,
+                    self.t,
+                    int(self.lc[i]),
+                    str(cols["phase"][n, 0]),
+                    rows,
+                    plans.x[n].copy(),
+                    plans.y[n].copy(),
+                    end,
+                    predicted,
+                    effort,
+                )
+            )
+
+    # ---- the runs ------------------------------------------------------------------------------------
+    def run(self) -> list[RunResult]:
+        wall0 = time.perf_counter()
+        for i in range(self.B):
+            self._begin(i)
+        while self.active.any():
+            self._step()
+        return self._results(time.perf_counter() - wall0)
+
+    def _results(self, wall: float) -> list[RunResult]:
+        cols = {c: np.concatenate([b[c] for b in self._blocks]) for c in (*TRACE_COLUMNS, "_run")}
+        order = np.argsort(cols["_run"], kind="stable")
+        cuts = np.searchsorted(cols["_run"][order], np.arange(self.B + 1))
+        out = []
+        for i, sc in enumerate(self.scs):
+            sel = order[cuts[i] : cuts[i + 1]]
+            trace = Trace({c: _typed(c, cols[c][sel]) for c in TRACE_COLUMNS})
+            step = int(self.end_step[i])
+            events = tuple(self.events[i])
+            out.append(RunResult(sc.name, tuple(self.outcomes[i]), events, trace, step, step * self.tau, wall / self.B))
+        return out
+
+
+def _typed(name: str, values: NDArray[Any]) -> NDArray[Any]:
+    if name in INT_COLUMNS:
+        return values.astype(np.int64)
+    if name in TEXT_COLUMNS:
+        return values.astype(object)
+    return values.astype(np.float64)
+
+
+def _plain(value: Any) -> Any:
+    return value.item() if isinstance(value, np.generic) else value
+
+
+__all__ = ["OPTIONS", "PER_RUN_FIELDS", "batch_key", "run_batch", "run_scenario"]

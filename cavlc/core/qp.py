@@ -1,4 +1,4 @@
-r"""The solver boundary: a dense QP, its result, and two ways to solve it.
+r"""The solver boundary: groups of dense QPs of one structure, the backends that solve them, and the check.
 
 A problem here is
 
@@ -7,18 +7,31 @@ A problem here is
     \min_z \tfrac12 z^\top P z + q^\top z
     \quad\text{s.t.}\quad G z \le h,\; lb \le z \le ub .
 
-Nothing a solver does escapes this module as an exception: every failure
-becomes a :class:`QPStatus`. A solution is only reported ``SOLVED`` when the
-backend says so *and* its constraint residual, recomputed here, is below
-``tolerance`` (some backends hand back garbage ``x`` with a failed status).
+The closed loop hands a backend a :class:`QPGroup`: QPs that share ``P``
+and ``G`` (a :class:`QPStructure`) and their bounds ``lb``, ``ub``, each
+with its own ``q`` and ``h`` and the run (*owner*) it belongs to. Every
+backend goes through this one protocol (:class:`QPBackend`), so every
+backend runs batched:
 
-Two paths:
+- :class:`NativePiqp` (``backend: piqp``, the default): a
+  ``piqp.DenseSolver`` per owner and structure, set up once, then
+  ``update`` + ``solve``;
+- :class:`NativeDaqp` (``backend: daqp``): a ``daqp.Model`` per owner and
+  structure, warm-started from that owner's previous solve of the structure;
+- :class:`Qpsolvers`: any other backend installed for ``qpsolvers``, one
+  ``solve_problem`` per QP.
 
-- :func:`solve_with_qpsolvers`: any backend installed for ``qpsolvers``
-  (``scenario.solver.backend``, options passed through as keyword arguments);
-- :class:`NativePiqp`: ``piqp.DenseSolver`` set up once per QP *structure*
-  (same P and G, identified by :attr:`QP.structure_key`) and then only
-  ``update`` + ``solve``. Used when the backend is ``"piqp"``.
+A solver keeps state between solves (PIQP's result depends on what it
+solved before, in its last bits; DAQP starts from its last active set), so
+each owner has its own: a run's numbers then depend on its own QPs alone,
+not on the other runs of its batch.
+
+:func:`solve_group` is the one check, whatever the backend: QPs whose
+vectors are invalid never reach it, and a solution is accepted only when
+the backend says it solved the QP *and* its constraint residual, recomputed
+here, is within ``tolerance`` (some backends hand back garbage ``x`` with a
+failed status). Nothing a backend does escapes as an exception: every
+failure is a :class:`QPStatus`, and an infeasible QP is a result.
 """
 
 from __future__ import annotations
@@ -28,19 +41,17 @@ import functools
 import math
 import time
 import warnings
-from collections.abc import Hashable, Mapping
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from cavlc.core.arrays import BoolArray, FloatArray, IntArray, rowdot
 
 #: Largest constraint violation accepted in a solution [same units as h].
 DEFAULT_TOLERANCE = 1e-6
-
-_max, _sum = np.maximum.reduce, np.add.reduce  # NaN-propagating, without np.max/np.sum's Python wrappers
 
 
 class QPStatus(enum.Enum):
@@ -54,146 +65,197 @@ class QPStatus(enum.Enum):
 
 
 @dataclass(frozen=True, eq=False)
-class QP:
-    """A dense QP ``min 1/2 z'Pz + q'z  s.t.  G z <= h, lb <= z <= ub``.
+class QPStructure:
+    """What every QP of a group shares: ``P`` (n, n) and ``G`` (m, n), read-only.
 
-    ``structure_key``: QPs that share a key have identical ``P`` and ``G``
-    (only ``q``, ``h``, ``lb``, ``ub`` differ); the native PIQP path then
-    reuses its factorisation set-up. ``None`` means "set up every time".
+    Structures with equal ``key`` have equal matrices: a backend keeps its
+    set-up per key.
     """
 
+    key: Hashable
     P: FloatArray
-    q: FloatArray
-    G: FloatArray | None = None
-    h: FloatArray | None = None
-    lb: FloatArray | None = None
-    ub: FloatArray | None = None
-    structure_key: Hashable | None = None
+    G: FloatArray
 
     @property
     def n(self) -> int:
-        return int(self.q.shape[0])
+        return int(self.P.shape[0])
 
     @property
     def m(self) -> int:
-        return 0 if self.G is None else int(self.G.shape[0])
+        return int(self.G.shape[0])
 
 
 @dataclass(frozen=True, eq=False)
-class QPResult:
-    """The outcome of one solve. ``x`` is ``None`` unless ``status`` is SOLVED."""
+class QPGroup:
+    """QPs of one structure: ``q`` (k, n) and ``h`` (k, m) per QP, bounds ``lb``, ``ub`` (n,) shared.
 
-    x: FloatArray | None
-    status: QPStatus
-    iterations: int | None = None
-    solve_time_s: float = field(default=0.0)  # wall time of the solve [s]
-    residual: float = math.nan  # max constraint violation of the backend's x (nan if none)
-    message: str = ""
-
-    @property
-    def solved(self) -> bool:
-        return self.status is QPStatus.SOLVED
-
-
-def constraint_residual(qp: QP, x: FloatArray) -> float:
-    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` (0 when all hold; NaN if any term is NaN)."""
-    # ufunc reductions directly: this runs once per QP, and np.max's wrappers cost more than the work
-    worst = 0.0
-    nan = False
-    if qp.G is not None and qp.h is not None and qp.G.shape[0] > 0:
-        t = float(_max(qp.G @ x - qp.h))
-        nan, worst = t != t, max(worst, t)
-    if qp.lb is not None:
-        t = float(_max(qp.lb - x))
-        nan, worst = nan or t != t, max(worst, t)
-    if qp.ub is not None:
-        t = float(_max(x - qp.ub))
-        nan, worst = nan or t != t, max(worst, t)
-    return math.nan if nan else worst
-
-
-def validate(qp: QP, matrices: bool = True) -> str | None:
-    """What is wrong with the shapes or values of ``qp`` (``None`` if nothing).
-
-    Checked before any backend sees the problem: PIQP crashes the process on
-    inconsistent shapes, and its ``update()`` only prints errors.
-    ``matrices=False`` skips the finiteness of ``P`` and ``G`` (already
-    checked for a cached structure).
+    ``owners``: the run each QP belongs to (a backend keeps its state per owner and structure).
     """
-    n = qp.q.shape[0] if qp.q.ndim == 1 else -1
-    if n < 1 or qp.P.shape != (n, n):
-        return f"P must be ({n}, {n}) for q of shape {qp.q.shape}, got {qp.P.shape}"
-    if (qp.G is None) != (qp.h is None):
-        return "G and h must be given together"
-    if (
-        qp.G is not None
-        and qp.h is not None
-        and (qp.G.ndim != 2 or qp.G.shape[1] != n or qp.h.shape != (qp.G.shape[0],))
-    ):
-        return f"G must be (m, {n}) and h (m,), got {qp.G.shape} and {qp.h.shape}"
-    for name, b in (("lb", qp.lb), ("ub", qp.ub)):
-        if b is not None and b.shape != (n,):
-            return f"{name} must be ({n},), got {b.shape}"
-    if not np.isfinite(qp.q).all() or (matrices and not np.isfinite(qp.P).all()):
-        return "P and q must be finite"
-    if qp.G is not None and qp.h is not None and (np.isnan(qp.h).any() or (matrices and not np.isfinite(qp.G).all())):
-        return "G must be finite and h not NaN"
-    for name, b in (("lb", qp.lb), ("ub", qp.ub)):
-        if b is not None and np.any(np.isnan(b)):
-            return f"{name} must not be NaN"
-    return None
+
+    structure: QPStructure
+    q: FloatArray
+    h: FloatArray
+    lb: FloatArray
+    ub: FloatArray
+    owners: Sequence[int]
 
 
-def _vectors_ok(qp: QP, n: int, m: int, bounds: bool = True) -> bool:
-    """The quick check for a QP of a known structure (``P`` and ``G`` already validated):
-    ``q``, ``h``, ``lb``, ``ub`` have the structure's shapes, ``q`` is finite and none is NaN.
+@dataclass
+class Attempts:
+    """What a backend made of the QPs it was given, before the check (by position in the group).
 
-    ``False`` only means "run :func:`validate`", which says what is wrong. Sums
-    stand in for elementwise tests: a NaN anywhere makes the sum NaN (a false
-    alarm from ``inf - inf`` or an overflow only costs the full check).
-    ``bounds=False`` leaves ``lb``/``ub`` out (already checked: the same arrays as before).
+    ``x[r]`` may be a view into the backend's memory, valid until that
+    owner's next solve of the structure (:func:`solve_group` reads it first).
     """
-    q, h, lb, ub = qp.q, qp.h, qp.lb, qp.ub
-    if q.shape != (n,) or not math.isfinite(_sum(q)):
-        return False
-    if m and (h is None or h.shape != (m,) or math.isnan(_sum(h))):
-        return False
-    if not bounds:
-        return True
-    return (lb is None or (lb.shape == (n,) and not math.isnan(_sum(lb)))) and (
-        ub is None or (ub.shape == (n,) and not math.isnan(_sum(ub)))
-    )
+
+    x: list[Any]  # FloatArray or None
+    status: list[QPStatus]
+    messages: dict[int, str] = field(default_factory=dict)  # what a backend said (an exception, a warning)
+    iterations: list[int] | None = None  # with effort
+    seconds: list[float] | None = None  # wall time of each solve [s], with effort
 
 
-def _bounds_conflict(qp: QP, tolerance: float) -> bool:
-    return qp.lb is not None and qp.ub is not None and bool((qp.lb > qp.ub + tolerance).any())
+@dataclass
+class SolveStats:
+    """What a backend's solves cost, for benchmarks: QPs, set-ups, and its own solve time where it reports one
+    (PIQP with the ``compute_timings`` setting)."""
+
+    qps: int = 0
+    setups: int = 0
+    solve_time_s: float = 0.0
+
+    def add(self, other: SolveStats) -> None:
+        self.qps += other.qps
+        self.setups += other.setups
+        self.solve_time_s += other.solve_time_s
 
 
-def _checked(
-    qp: QP,
-    x: FloatArray | None,
-    status: QPStatus,
-    iterations: int | None,
-    elapsed_s: float,
-    tolerance: float,
-    message: str = "",
-) -> QPResult:
-    """Accept ``x`` only if the backend solved it and the residual is below ``tolerance``."""
-    if x is None or not math.isfinite(_sum(x)):  # a sum of finite x overflows only for garbage
-        bad = QPStatus.NUMERICAL if status is QPStatus.SOLVED else status
-        return QPResult(None, bad, iterations, elapsed_s, math.nan, message or "no finite x")
-    res = constraint_residual(qp, x)
-    if status is not QPStatus.SOLVED:
-        return QPResult(None, status, iterations, elapsed_s, res, message)
-    if not res <= tolerance:  # NaN too
-        return QPResult(
-            None, QPStatus.NUMERICAL, iterations, elapsed_s, res, f"residual {res:.3g} above tolerance {tolerance:.3g}"
-        )
-    return QPResult(x, QPStatus.SOLVED, iterations, elapsed_s, res, message)
+class QPBackend(Protocol):
+    """Solves the QPs ``rows`` of a group (their vectors checked), one owner's state per structure."""
+
+    name: str
+    stats: SolveStats
+
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts: ...
+
+    def release(self, owner: int) -> None:
+        """Drop what is kept for ``owner`` (its run is finished)."""
+        ...
 
 
-def _piqp_status(status: Any) -> QPStatus:
-    return _piqp_statuses().get(status, QPStatus.ERROR)
+@dataclass
+class GroupSolution:
+    """The checked result of a group: ``x`` (k, n), NaN where not solved."""
+
+    x: FloatArray
+    solved: BoolArray
+    status: NDArray[Any]  # QPStatus per QP (object array)
+    #: position -> (status, message) of each QP that failed other than as infeasible
+    notes: dict[int, tuple[QPStatus, str]]
+    iterations: IntArray  # 0 unless effort was asked for
+    seconds: FloatArray
+
+
+def solve_group(
+    backend: QPBackend, group: QPGroup, tolerance: float = DEFAULT_TOLERANCE, effort: bool = False
+) -> GroupSolution:
+    """Solve ``group`` with ``backend`` and check every solution (the module docstring)."""
+    st, Q, H, lb, ub = group.structure, group.q, group.h, group.lb, group.ub
+    k, n = Q.shape
+    status = np.full(k, QPStatus.ERROR, dtype=object)
+    notes: dict[int, tuple[QPStatus, str]] = {}
+    iterations, seconds = np.zeros(k, dtype=np.int64), np.zeros(k)
+    X = np.full((k, n), np.nan)
+    valid = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
+    problem = _bounds_problem(lb, ub, n, tolerance)
+    if problem == "lb > ub":  # every QP of the group is infeasible
+        status[:] = QPStatus.INFEASIBLE
+        return GroupSolution(X, np.zeros(k, dtype=bool), status, notes, iterations, seconds)
+    todo = [] if problem else np.flatnonzero(valid).tolist()
+    for r in np.flatnonzero(~valid).tolist() if not problem else range(k):
+        notes[r] = (QPStatus.ERROR, problem or _vector_problem(Q[r], H[r]))
+    att = backend.solve(group, todo, effort) if todo else Attempts([], [])
+    got = [i for i, x in enumerate(att.x) if x is not None]
+    if got:
+        X[[todo[i] for i in got]] = att.x if len(got) == len(todo) else [att.x[i] for i in got]
+    if effort and att.iterations is not None and att.seconds is not None and todo:
+        iterations[todo], seconds[todo] = att.iterations, att.seconds
+    finite = np.isfinite(np.add.reduce(X, axis=1))
+    with np.errstate(invalid="ignore"):
+        worst = np.maximum.reduce(rowdot(st.G, X) - H, axis=1) if st.m else np.zeros(k)
+        worst = np.maximum(worst, np.maximum.reduce(lb - X, axis=1))
+        worst = np.maximum(np.maximum(worst, np.maximum.reduce(X - ub, axis=1)), 0.0)
+    said = np.zeros(k, dtype=bool)
+    said[todo] = [s is QPStatus.SOLVED for s in att.status]
+    solved = finite & (worst <= tolerance) & said
+    X[~solved] = np.nan
+    status[solved] = QPStatus.SOLVED
+    for i, r in enumerate(todo):
+        if solved[r]:
+            continue
+        s, msg = att.status[i], att.messages.get(i, "")
+        if s is QPStatus.ERROR:
+            pass  # the backend raised: its message says why
+        elif not finite[r]:
+            s, msg = (QPStatus.NUMERICAL if s is QPStatus.SOLVED else s), msg or "no finite x"
+        elif s is QPStatus.SOLVED:
+            s, msg = QPStatus.NUMERICAL, f"residual {float(worst[r]):.3g} above tolerance {tolerance:.3g}"
+        status[r] = s
+        if s is not QPStatus.INFEASIBLE:
+            notes[r] = (s, msg)
+    return GroupSolution(X, solved, status, notes, iterations, seconds)
+
+
+def _bounds_problem(lb: FloatArray, ub: FloatArray, n: int, tolerance: float) -> str:
+    """What is wrong with a group's bounds ("" if nothing; "lb > ub" makes every QP infeasible)."""
+    if lb.shape != (n,) or ub.shape != (n,):
+        return f"lb and ub must be ({n},), got {lb.shape} and {ub.shape}"
+    if np.isnan(lb).any() or np.isnan(ub).any():
+        return "lb and ub must not be NaN"
+    return "lb > ub" if bool((lb > ub + tolerance).any()) else ""
+
+
+def _vector_problem(q: FloatArray, h: FloatArray) -> str:
+    return "P and q must be finite" if not np.isfinite(q).all() else "G must be finite and h not NaN"
+
+
+def structure(key: Hashable, P: FloatArray, G: FloatArray) -> QPStructure:
+    """A :class:`QPStructure` after checking its matrices (shapes, finite); they become read-only."""
+    n = P.shape[0] if P.ndim == 2 else -1
+    if n < 1 or P.shape != (n, n) or G.ndim != 2 or G.shape[1] != n:
+        raise ValueError(f"P must be (n, n) and G (m, n), got {P.shape} and {G.shape}")
+    if not (np.isfinite(P).all() and np.isfinite(G).all()):
+        raise ValueError("P and G must be finite")
+    P.flags.writeable = G.flags.writeable = False
+    return QPStructure(key, P, G)
+
+
+# ---- backends ---------------------------------------------------------------------------------------------------
+
+
+class _PerOwner:
+    """A backend's solver objects, per structure key and owner, and what each owner holds."""
+
+    def __init__(self) -> None:
+        self.by_key: dict[Hashable, dict[int, Any]] = {}
+        self.keys_of: dict[int, list[Hashable]] = {}
+
+    def of(self, key: Hashable) -> dict[int, Any]:
+        got = self.by_key.get(key)
+        if got is None:
+            got = self.by_key[key] = {}
+        return got
+
+    def add(self, key: Hashable, owner: int, solver: Any) -> None:
+        self.by_key[key][owner] = solver
+        self.keys_of.setdefault(owner, []).append(key)
+
+    def release(self, owner: int) -> None:
+        for key in self.keys_of.pop(owner, []):
+            self.by_key[key].pop(owner, None)
+
+    def held(self) -> int:
+        return sum(len(v) for v in self.by_key.values())
 
 
 @functools.cache
@@ -209,191 +271,259 @@ def _piqp_statuses() -> dict[Any, QPStatus]:
     }
 
 
-def _writable(a: FloatArray | None) -> FloatArray | None:
-    return a if a is None or a.flags.writeable else a.copy()
-
-
-def solve_with_qpsolvers(
-    qp: QP, backend: str, options: Mapping[str, Any] | None = None, tolerance: float = DEFAULT_TOLERANCE
-) -> QPResult:
-    """Solve through ``qpsolvers.solve_problem(problem, solver=backend, **options)``."""
-    problem_error = validate(qp)
-    if problem_error is not None:
-        return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
-    if _bounds_conflict(qp, tolerance):
-        return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
-    t0 = time.perf_counter()
-    try:
-        import qpsolvers
-
-        # writable copies of shared read-only arrays (cached by the MPC): some backends' bindings
-        # (daqp) refuse read-only buffers, and none may change what other QPs share
-        G, h, lb, ub = (_writable(a) for a in (qp.G, qp.h, qp.lb, qp.ub))
-        P = qp.P if qp.P.flags.writeable else qp.P.copy()
-        problem = qpsolvers.Problem(P, qp.q.copy(), G, h, None, None, lb, ub)
-        # a backend's warnings (a failed solve, a dense matrix converted to sparse) are not let out:
-        # what they say becomes the result's status and message
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            sol = qpsolvers.solve_problem(problem, solver=backend, **dict(options or {}))
-    except Exception as exc:  # a backend failure is a status, never an exception
-        return QPResult(None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}")
-    elapsed = time.perf_counter() - t0
-    said = "; ".join(dict.fromkeys(str(w.message) for w in caught if "scipy.sparse" not in str(w.message)))
-    iterations: int | None = None
-    status = QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE
-    info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
-    if info is not None and hasattr(info, "status") and backend == "piqp":
-        status = _piqp_status(info.status)
-        iterations = int(getattr(info, "iter", 0))
-    x = None if sol.x is None else np.array(sol.x, dtype=np.float64)
-    return _checked(qp, x, status, iterations, elapsed, tolerance, said)
-
-
 @functools.cache
-def _piqp_setting_names() -> frozenset[str]:
+def piqp_setting_names() -> frozenset[str]:
     import piqp
 
     settings = piqp.DenseSolver().settings
     return frozenset(k for k in dir(settings) if not k.startswith("_"))
 
 
-@functools.cache
-def _qpsolvers_backends() -> frozenset[str]:
-    import qpsolvers
-
-    return frozenset(qpsolvers.available_solvers)
-
-
 class NativePiqp:
-    """``piqp.DenseSolver`` kept per QP structure: setup once, then update + solve.
+    """``piqp.DenseSolver`` per owner and structure: set up once, then ``update`` + ``solve``.
 
     Options are settings of ``piqp`` (``eps_abs``, ``max_iter``, ...); an
-    unknown name is rejected when the object is made (``ValueError``).
+    unknown name is rejected when the object is made (``ValueError``). Every
+    vector is passed to ``update``, also right after ``setup`` (a PIQP solve
+    depends on the calls before it, in its last bits: one call sequence for
+    every QP keeps runs comparable). Keyword arguments only (piqp 0.7).
     """
 
-    def __init__(self, options: Mapping[str, Any] | None = None, tolerance: float = DEFAULT_TOLERANCE) -> None:
+    name = "piqp"
+
+    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
         import piqp
 
         self._piqp = piqp
         self.options = dict(options or {})
-        self.tolerance = tolerance
-        unknown = sorted(k for k in self.options if k not in _piqp_setting_names())
+        unknown = sorted(k for k in self.options if k not in piqp_setting_names())
         if unknown:
             raise ValueError(f"unknown piqp settings {unknown}; expected names of piqp.DenseSolver().settings")
-        self._solvers: dict[Hashable, _Cached] = {}
-        self._current: Any = None
+        self.timings = bool(self.options.get("compute_timings", False))
+        self.stats = SolveStats()
+        self._solvers = _PerOwner()
+        self._fortran: dict[Hashable, tuple[FloatArray, FloatArray]] = {}
+        self._statuses = _piqp_statuses()
 
     def new_solver(self) -> Any:
-        """A ``piqp.DenseSolver`` with this object's settings (not set up)."""
+        """A ``piqp.DenseSolver`` with this backend's settings (not set up)."""
         solver = self._piqp.DenseSolver()
         for k, v in self.options.items():
             setattr(solver.settings, k, v)
         return solver
 
-    def solve(self, qp: QP) -> QPResult:
-        key = qp.structure_key
-        cached = self._solvers.get(key) if key is not None else None
-        n, m = qp.n, qp.m
-        known = cached is not None and cached.shape == (n, m)
-        # bounds of a known structure already checked, if these are the same read-only arrays (the MPC
-        # shares them per structure): their NaN check is not repeated either
-        same_bounds = known and cached is not None and cached.has_bounds(qp.lb, qp.ub)
-        if not (known and _vectors_ok(qp, n, m, bounds=not same_bounds)):
-            problem_error = validate(qp, matrices=not known)
-            if problem_error is not None:
-                return QPResult(None, QPStatus.ERROR, None, 0.0, math.nan, problem_error)
-        if not same_bounds and _bounds_conflict(qp, self.tolerance):
-            return QPResult(None, QPStatus.INFEASIBLE, 0, 0.0, math.nan, "lb > ub")
-        t0 = time.perf_counter()
-        try:
-            if known and cached is not None:
-                solver = cached.solver
-                if not same_bounds:
-                    cached.keep_bounds(qp.lb, qp.ub)
-            else:
-                solver = self._setup(qp)
-            # every vector, every time (also right after setup): the lockstep engine's call sequence, so
-            # both engines hand PIQP the same calls (a PIQP solve also depends on the calls before it:
-            # after setup, or with the bounds left out of update, results differ in the last bits).
-            # Keyword arguments only (piqp 0.7); shapes checked above since update() only prints errors.
-            solver.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
-            self._current = solver
-            status = solver.solve()
-            result = solver.result
-            x = np.array(result.x, dtype=np.float64, copy=True)  # result.x is overwritten by the next solve
-            iterations = int(result.info.iter)
-        except Exception as exc:
-            if key is not None:
-                self._solvers.pop(key, None)
-            return QPResult(
-                None, QPStatus.ERROR, None, time.perf_counter() - t0, math.nan, f"{type(exc).__name__}: {exc}"
-            )
-        return _checked(qp, x, _piqp_status(status), iterations, time.perf_counter() - t0, self.tolerance)
+    def release(self, owner: int) -> None:
+        self._solvers.release(owner)
 
-    def _setup(self, qp: QP) -> Any:
-        solver = self.new_solver()
-        G = None if qp.G is None else np.asfortranarray(qp.G)
-        solver.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
-        if qp.structure_key is not None:
-            entry = _Cached(solver, (qp.n, qp.m))
-            entry.keep_bounds(qp.lb, qp.ub)
-            self._solvers[qp.structure_key] = entry
-        return solver
+    def held(self) -> int:
+        """How many set-up solvers are kept (for tests: none once every run is released)."""
+        return self._solvers.held()
 
-
-class _Cached:
-    """A set-up ``DenseSolver`` of one structure, and the read-only bound arrays it holds (if so)."""
-
-    __slots__ = ("lb", "shape", "solver", "ub")
-
-    def __init__(self, solver: Any, shape: tuple[int, int]) -> None:
-        self.solver = solver
-        self.shape = shape
-        self.lb: FloatArray | None = None
-        self.ub: FloatArray | None = None
-
-    def keep_bounds(self, lb: FloatArray | None, ub: FloatArray | None) -> None:
-        """Remember ``lb``/``ub`` only if neither can change (read-only arrays): identity then means equality."""
-        frozen = all(b is not None and not b.flags.writeable for b in (lb, ub))
-        self.lb, self.ub = (lb, ub) if frozen else (None, None)
-
-    def has_bounds(self, lb: FloatArray | None, ub: FloatArray | None) -> bool:
-        return self.lb is not None and lb is self.lb and ub is self.ub
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        st = group.structure
+        mats = self._fortran.get(st.key)
+        if mats is None:
+            mats = self._fortran[st.key] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
+        P_f, G_f = mats
+        per = self._solvers.of(st.key)
+        lb, ub, owners, statuses = group.lb, group.ub, group.owners, self._statuses
+        q_rows, h_rows = list(group.q), list(group.h)  # row views
+        xs: list[Any] = []
+        status: list[QPStatus] = []
+        messages: dict[int, str] = {}
+        its: list[int] | None = [] if effort else None
+        secs: list[float] | None = [] if effort else None
+        solve_s, setups = 0.0, 0
+        for i, r in enumerate(rows):
+            owner, q, h = owners[r], q_rows[r], h_rows[r]
+            t0 = time.perf_counter() if effort else 0.0
+            try:
+                d = per.get(owner)
+                if d is None:
+                    d = self.new_solver()
+                    d.setup(P=P_f, c=q, G=G_f, h_u=h, x_l=lb, x_u=ub)
+                    self._solvers.add(st.key, owner, d)
+                    setups += 1
+                d.update(c=q, h_u=h, x_l=lb, x_u=ub)
+                status.append(statuses.get(d.solve(), QPStatus.ERROR))
+                res = d.result
+                xs.append(res.x)  # a view: read by solve_group before this owner's next solve
+                if self.timings:  # PIQP's own time, for benchmarks only
+                    solve_s += res.info.solve_time
+                if its is not None and secs is not None:
+                    its.append(int(res.info.iter))
+                    secs.append(time.perf_counter() - t0)
+            except Exception as exc:  # a backend failure is a status
+                per.pop(owner, None)
+                xs.append(None)
+                status.append(QPStatus.ERROR)
+                messages[i] = f"{type(exc).__name__}: {exc}"
+                if its is not None and secs is not None:
+                    its.append(0)
+                    secs.append(time.perf_counter() - t0)
+        self.stats.qps += len(rows)
+        self.stats.setups += setups
+        self.stats.solve_time_s += solve_s
+        return Attempts(xs, status, messages, its, secs)
 
 
-class SolvesQP(Protocol):
-    """Anything with ``solve(qp) -> QPResult`` (the loop accepts one, e.g. a test double)."""
+@functools.cache
+def daqp_setting_names() -> frozenset[str]:
+    import daqp
 
-    def solve(self, qp: QP) -> QPResult: ...
+    return frozenset(daqp.Model().settings)
 
 
-class QPSolver:
-    """The solver the controller uses, chosen from ``scenario.solver``.
+class NativeDaqp:
+    """``daqp.Model`` per owner and structure (DAQP, a dual active-set solver): set up once, then
+    ``update`` + ``solve``, each solve warm-started from that owner's previous active set.
 
-    ``backend == "piqp"`` (and ``native=True``) uses :class:`NativePiqp`;
-    any other installed qpsolvers backend goes through
-    :func:`solve_with_qpsolvers`.
+    DAQP takes ``blower <= [z; G z] <= bupper``: the bounds come first. Its
+    exit flags: 1 (and 2, soft optimum) solved, -1 infeasible, -4 iteration
+    limit, others numerical. Options are DAQP settings (``primal_tol``, ...).
     """
 
-    def __init__(
-        self,
-        backend: str = "piqp",
-        options: Mapping[str, Any] | None = None,
-        native: bool = True,
-        tolerance: float = DEFAULT_TOLERANCE,
-    ) -> None:
-        self.backend = backend
-        self.options = dict(options or {})
-        self.tolerance = tolerance
-        self._native: NativePiqp | None = None
-        if native and backend == "piqp":
-            # qpsolvers is not imported on this path: it imports every installed backend (~0.25 s)
-            self._native = NativePiqp(self.options, tolerance)
-        elif backend not in _qpsolvers_backends():
-            raise ValueError(f"QP backend {backend!r} is not installed; installed: {sorted(_qpsolvers_backends())}")
+    name = "daqp"
 
-    def solve(self, qp: QP) -> QPResult:
-        if self._native is not None:
-            return self._native.solve(qp)
-        return solve_with_qpsolvers(qp, self.backend, self.options, self.tolerance)
+    def __init__(self, options: Mapping[str, Any] | None = None) -> None:
+        import daqp
+
+        self._daqp = daqp
+        self.options = dict(options or {})
+        unknown = sorted(k for k in self.options if k not in daqp_setting_names())
+        if unknown:
+            raise ValueError(f"unknown daqp settings {unknown}; expected keys of daqp.Model().settings")
+        self.stats = SolveStats()
+        self._models = _PerOwner()
+        self._writable: dict[Hashable, tuple[FloatArray, FloatArray]] = {}
+        self._flags = {1: QPStatus.SOLVED, 2: QPStatus.SOLVED, -1: QPStatus.INFEASIBLE, -4: QPStatus.MAX_ITER}
+
+    def release(self, owner: int) -> None:
+        self._models.release(owner)
+
+    def held(self) -> int:
+        return self._models.held()
+
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        st = group.structure
+        mats = self._writable.get(st.key)
+        if mats is None:  # DAQP's binding takes writable buffers only
+            mats = self._writable[st.key] = (st.P.copy(), st.G.copy())
+        P, G = mats
+        per = self._models.of(st.key)
+        k = len(group.owners)
+        upper = np.concatenate([np.broadcast_to(group.ub, (k, st.n)), group.h], axis=1)
+        lower = np.concatenate([np.broadcast_to(group.lb, (k, st.n)), np.full((k, st.m), -np.inf)], axis=1)
+        sense = np.zeros(st.n + st.m, dtype=np.int32)
+        xs: list[Any] = []
+        status: list[QPStatus] = []
+        messages: dict[int, str] = {}
+        its: list[int] | None = [] if effort else None
+        secs: list[float] | None = [] if effort else None
+        for i, r in enumerate(rows):
+            owner = group.owners[r]
+            t0 = time.perf_counter() if effort else 0.0
+            try:
+                d = per.get(owner)
+                if d is None:
+                    d = self._daqp.Model()
+                    if self.options:
+                        d.settings = self.options
+                    d.setup(P, group.q[r], G, upper[r], lower[r], sense)
+                    self._models.add(st.key, owner, d)
+                    self.stats.setups += 1
+                else:
+                    d.update(f=group.q[r], bupper=upper[r], blower=lower[r])
+                x, _, flag, info = d.solve()
+                xs.append(x)
+                status.append(self._flags.get(int(flag), QPStatus.NUMERICAL))
+                if its is not None and secs is not None:
+                    its.append(int(info["iterations"]))
+                    secs.append(time.perf_counter() - t0)
+            except Exception as exc:
+                per.pop(owner, None)
+                xs.append(None)
+                status.append(QPStatus.ERROR)
+                messages[i] = f"{type(exc).__name__}: {exc}"
+                if its is not None and secs is not None:
+                    its.append(0)
+                    secs.append(time.perf_counter() - t0)
+        self.stats.qps += len(rows)
+        return Attempts(xs, status, messages, its, secs)
+
+
+@functools.cache
+def qpsolvers_backends() -> frozenset[str]:
+    import qpsolvers
+
+    return frozenset(qpsolvers.available_solvers)
+
+
+class Qpsolvers:
+    """Any backend installed for ``qpsolvers``: ``qpsolvers.solve_problem(problem, solver=name, **options)``
+    per QP (no state is kept between solves). A backend's warnings are not let out: what they say
+    becomes the QP's message."""
+
+    def __init__(self, name: str, options: Mapping[str, Any] | None = None) -> None:
+        if name not in qpsolvers_backends():
+            raise ValueError(f"QP backend {name!r} is not installed; installed: {sorted(qpsolvers_backends())}")
+        self.name = name
+        self.options = dict(options or {})
+        self.stats = SolveStats()
+        self._writable: dict[Hashable, tuple[FloatArray, FloatArray]] = {}
+
+    def release(self, owner: int) -> None:
+        return None
+
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        import qpsolvers
+
+        st = group.structure
+        mats = self._writable.get(st.key)
+        if mats is None:  # some bindings (daqp) refuse read-only buffers, and none may change shared arrays
+            mats = self._writable[st.key] = (st.P.copy(), st.G.copy())
+        P, G = mats
+        xs: list[Any] = []
+        status: list[QPStatus] = []
+        messages: dict[int, str] = {}
+        its: list[int] | None = [] if effort else None
+        secs: list[float] | None = [] if effort else None
+        for i, r in enumerate(rows):
+            t0 = time.perf_counter()
+            problem = qpsolvers.Problem(
+                P, group.q[r].copy(), G, group.h[r].copy(), None, None, group.lb.copy(), group.ub.copy()
+            )
+            try:
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    sol = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
+                said = "; ".join(dict.fromkeys(str(w.message) for w in caught if "scipy.sparse" not in str(w.message)))
+                xs.append(None if sol.x is None else np.array(sol.x, dtype=np.float64))
+                status.append(QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE)
+                if said:
+                    messages[i] = said
+            except Exception as exc:
+                xs.append(None)
+                status.append(QPStatus.ERROR)
+                messages[i] = f"{type(exc).__name__}: {exc}"
+            if its is not None and secs is not None:
+                its.append(0)  # qpsolvers reports no iterations for every backend
+                secs.append(time.perf_counter() - t0)
+        self.stats.qps += len(rows)
+        return Attempts(xs, status, messages, its, secs)
+
+
+def make_backend(name: str, options: Mapping[str, Any] | None = None) -> QPBackend:
+    """The backend called ``name`` (``piqp``: :class:`NativePiqp`; ``daqp``: :class:`NativeDaqp`;
+    anything else installed for qpsolvers: :class:`Qpsolvers`); ``ValueError`` for an unknown name or option."""
+    if name == "piqp":
+        return NativePiqp(options)
+    if name == "daqp":
+        return NativeDaqp(options)
+    return Qpsolvers(name, options)
+
+
+def max_violation(G: FloatArray, h: FloatArray, lb: FloatArray, ub: FloatArray, x: FloatArray) -> float:
+    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` of one ``x`` (0 when all hold; NaN if NaN)."""
+    worst = max(float(np.max(G @ x - h)) if G.shape[0] else 0.0, float(np.max(lb - x)), float(np.max(x - ub)), 0.0)
+    return math.nan if np.isnan(x).any() else worst

@@ -23,7 +23,7 @@ flows about as fast as the TCAV arrives: each lane change starts from the
 same relative situation as the first); ``"traffic"`` keeps N(mean, std),
 so the later lane is several m/s slower than the TCAV. An explicit ``position_m`` (relative to the
 TCAV then) or ``speed_mps`` of a CHDV overrides the generated value.
-Lane centre y of lane k is ``k * lane_width``.
+Lane centre y of lane k is ``k * lane_width`` (:meth:`cavlc.core.config.Road.lane_center_y_m`).
 """
 
 from __future__ import annotations
@@ -61,10 +61,6 @@ def bumper_gap_m(headway: Headway, follower_speed_mps: float) -> float:
     if headway.policy == "constant":
         return headway.standstill_m
     return headway.standstill_m + headway.time_gap_s * max(follower_speed_mps, 0.0)
-
-
-def lane_center_y_m(scenario: Scenario, lane: int) -> float:
-    return lane * scenario.road.lane_width_m
 
 
 def draw_speeds(scenario: Scenario) -> SpeedDraw:

@@ -40,7 +40,7 @@ from typing import Any, Protocol, overload
 import numpy as np
 from numpy.typing import NDArray
 
-from cavlc.core.lockstep import DEFAULT_WIDTH
+from cavlc.core.loop import DEFAULT_WIDTH
 from cavlc.experiments.plan import SampleSpec, SweepError, SweepPlan
 from cavlc.experiments.results import ResultsDir, missing
 from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_process

@@ -18,8 +18,8 @@ from collections.abc import Sequence
 from typing import Any
 
 from cavlc.core.config import Scenario
-from cavlc.core.lockstep import run_lockstep
-from cavlc.core.loop import RunResult
+from cavlc.core.loop import run_batch as run_closed_loop
+from cavlc.core.records import RunResult
 from cavlc.core.safety import check_trace
 from cavlc.experiments.plan import SampleSpec, SweepPlan, sample_scenario
 
@@ -105,14 +105,14 @@ def _error_row(row: Row, exc: Exception) -> Row:
 def run_sample(plan: SweepPlan, spec: SampleSpec) -> Row:
     """Run one sample and check its trace; an exception becomes an error row.
 
-    The run goes through :func:`~cavlc.core.lockstep.run_lockstep`, alone: a
+    The run is a batch of one (:func:`cavlc.core.loop.run_batch`): a
     run's numbers there do not depend on its batch, so this gives the row the
     sample has in any sweep.
     """
     row = coordinates(plan, spec)
     try:
         scenario = sample_scenario(plan, spec)
-        return _outcome_row(row, scenario, run_lockstep([scenario], events=False)[0])
+        return _outcome_row(row, scenario, run_closed_loop([scenario], events=False)[0])
     except Exception as exc:  # the model failed on this sample: record it, go on
         return _error_row(row, exc)
 
@@ -125,7 +125,7 @@ def run_batch(plan: SweepPlan, specs: Sequence[SampleSpec]) -> list[Row]:
     """
     try:
         scenarios = [sample_scenario(plan, spec) for spec in specs]
-        results = run_lockstep(scenarios, events=False)  # rows hold outcomes and the trace check, no events
+        results = run_closed_loop(scenarios, events=False)  # rows hold outcomes and the trace check, no events
     except Exception:  # some sample failed: find which, one by one
         return [run_sample(plan, spec) for spec in specs]
     rows = []

@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cavlc.core.config import ROLES, Scenario
-from cavlc.core.loop import Event, RunResult, StepRecord, VehicleRow
+from cavlc.core.records import Event, RunResult, StepRecord, VehicleRow
 from cavlc.errors import CavlcError
 from cavlc.outputs.tracefile import publish
 

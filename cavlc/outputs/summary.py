@@ -11,7 +11,7 @@ from typing import Any
 
 from cavlc.core import config
 from cavlc.core.config import ROLES
-from cavlc.core.loop import RunResult
+from cavlc.core.records import RunResult
 from cavlc.core.safety import SafetyReport
 
 #: Trace metadata keys (SI) -> how to read them from / put them into a scenario.

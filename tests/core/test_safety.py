@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from core_helpers import scenario
 
-from cavlc.core.loop import TRACE_COLUMNS
+from cavlc.core.records import TRACE_COLUMNS
 from cavlc.core.safety import check_trace
 
 SC = scenario()

@@ -1,0 +1,214 @@
+"""The relaxation ladder: how a CHDV's MPC still gives an input when its QP has no solution.
+
+Levels, tried in order from the first asked for (every use of level >= 1 is
+counted and told by the loop):
+
+0. the cooperation profile as the paper has it: ``hard`` -> no slack;
+   ``soft`` -> slack on the velocity rows ``1..Nc``, hard at ``Np``;
+1. slack on every velocity row (gaps and circles still hard);
+2. also the ``POSITION`` rows (TCAV gap ``l1``, circles) softened with the
+   large weight ``controller.gap_slack_weight``, and the secondary bound's
+   input range clipped; the ``SAME_LANE`` and ``SECONDARY`` rows stay hard
+   (near CHDVs only; a far CHDV's ``l2`` rows are same-lane safety and are
+   never softened: the loop goes from level 1 to the fallback input for
+   them);
+3. no QP solution: the constant input among (brake, hold, accelerate) at the
+   physical limits with the largest predicted clearance
+   (:func:`fallback_inputs`).
+
+Level -1: no solution and no fallback asked for (the loop decides then).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cavlc.core.arrays import FloatArray, IntArray, rowdot
+from cavlc.core.config import CooperationProfile
+from cavlc.core.mpc import ChdvMpc, Problems
+from cavlc.core.qp import QPBackend, QPStatus, solve_group
+
+#: A level's failures worth telling: (level, status, message) of QPs that failed other than as infeasible.
+Note = tuple[int, QPStatus, str]
+
+
+@dataclass
+class Solutions:
+    """What each run's CHDV MPC of one role decided (batched over runs), and how it got there."""
+
+    U: FloatArray  # (k, Nc) inputs [m/s^2]; NaN at level -1
+    x: FloatArray  # (k, Np) predicted [m]
+    v: FloatArray  # (k, Np) [m/s]
+    slack0: FloatArray  # (k,) velocity slack of the first predicted step [m/s]
+    level: IntArray  # (k,) the level used: 0..3, or -1
+    last_status: NDArray[np.object_]  # (k,) QPStatus of each run's last attempt
+    solved: IntArray  # (k,) QPs solved
+    failed: IntArray  # (k,) QPs not solved
+    iterations: IntArray  # (k,) the solver's iterations (with effort)
+    seconds: FloatArray  # (k,) wall time of the solves [s] (with effort)
+    notes: dict[int, list[Note]] = field(default_factory=dict)  # by row
+
+    def take(self, rows: IntArray) -> Solutions:
+        """The rows ``rows`` (in that order)."""
+        where = {int(old): new for new, old in enumerate(rows.tolist())}
+        notes = {where[r]: n for r, n in self.notes.items() if r in where}
+        arrays = (self.U, self.x, self.v, self.slack0, self.level, self.last_status)
+        counts = (self.solved, self.failed, self.iterations, self.seconds)
+        return Solutions(*(a[rows] for a in arrays), *(a[rows] for a in counts), notes)
+
+    def put(self, rows: IntArray, other: Solutions) -> None:
+        """Rows ``rows`` become ``other``'s (its notes replace theirs)."""
+        for name in ("U", "x", "v", "slack0", "level", "last_status"):
+            getattr(self, name)[rows] = getattr(other, name)
+        for r in rows.tolist():
+            self.notes.pop(r, None)
+        self.notes.update({int(rows[r]): n for r, n in other.notes.items()})
+
+    def add_effort(self, other: Solutions) -> None:
+        """Count ``other``'s QPs (same rows) as spent on these solutions too."""
+        for name in ("solved", "failed", "iterations", "seconds"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+    @staticmethod
+    def concat(parts: list[Solutions]) -> Solutions:
+        if len(parts) == 1:
+            return parts[0]
+        notes: dict[int, list[Note]] = {}
+        offset = 0
+        for s in parts:
+            notes.update({offset + r: n for r, n in s.notes.items()})
+            offset += len(s.level)
+        names = ("U", "x", "v", "slack0", "level", "last_status", "solved", "failed", "iterations", "seconds")
+        return Solutions(*(np.concatenate([getattr(s, n) for s in parts]) for n in names), notes)
+
+
+def solve_ladder(
+    mpc: ChdvMpc,
+    backend: QPBackend,
+    pb: Problems,
+    profiles: Sequence[CooperationProfile],
+    first: int,
+    last: int,
+    fallback: bool,
+    effort: bool = False,
+) -> Solutions:
+    """Each run's QP at levels ``first..last`` until one solves; then, if ``fallback``, the fallback
+    input (level 3), else level -1 with NaN inputs."""
+    Nc, Np = mpc.Nc, mpc.Np
+    k = len(pb.runs)
+    U = np.full((k, Nc), math.nan)
+    slack0 = np.zeros(k)
+    level = np.full(k, -1, dtype=np.int64)
+    last_status = np.full(k, QPStatus.ERROR, dtype=object)
+    solved_n, failed_n = np.zeros(k, dtype=np.int64), np.zeros(k, dtype=np.int64)
+    its, secs = np.zeros(k, dtype=np.int64), np.zeros(k)
+    notes: dict[int, list[Note]] = {}
+    pending = np.arange(k)
+    for lv in range(first, last + 1):
+        if pending.size == 0:
+            break
+        rows_now = pending
+        X, solved, status, failed, it, sec = _solve_level(mpc, backend, pb, rows_now, lv, profiles, effort)
+        done = pending[solved]
+        solved_n[done] += 1
+        level[done] = lv
+        U[done] = X[solved, :Nc]
+        slack0[done] = X[solved, Nc]
+        last_status[rows_now] = status
+        its[rows_now] += it
+        secs[rows_now] += sec
+        pending = pending[~solved]
+        failed_n[pending] += 1
+        for r_local, (st, message) in failed.items():
+            notes.setdefault(int(rows_now[r_local]), []).append((lv, st, message))
+    if pending.size and fallback:
+        U[pending] = fallback_inputs(mpc, pb, pending)[:, None]
+        level[pending] = 3
+    x, v = np.full((k, Np), math.nan), np.full((k, Np), math.nan)
+    some = level >= 0
+    if some.any():
+        x[some], v[some] = mpc.predict(pb.x0[some], U[some])
+    slack0[level == 3] = 0.0
+    slack0[level < 0] = math.nan
+    return Solutions(U, x, v, slack0, level, last_status, solved_n, failed_n, its, secs, notes)
+
+
+def _solve_level(
+    mpc: ChdvMpc,
+    backend: QPBackend,
+    pb: Problems,
+    rows: IntArray,
+    level: int,
+    profiles: Sequence[CooperationProfile],
+    effort: bool,
+) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.object_], dict[int, tuple[QPStatus, str]], IntArray, FloatArray]:
+    """The QPs of ``pb``'s ``rows`` at ``level``: ``z = [U; delta; sigma]`` per row (zero-padded), which are
+    solved, each one's status, the failures worth telling (by position in ``rows``), and the effort."""
+    n_max = mpc.Nc + mpc.Np + (mpc.Np if level >= 2 else 0)
+    X = np.full((len(rows), n_max), np.nan)
+    solved = np.zeros(len(rows), dtype=bool)
+    status = np.full(len(rows), QPStatus.ERROR, dtype=object)
+    its, secs = np.zeros(len(rows), dtype=np.int64), np.zeros(len(rows))
+    failed: dict[int, tuple[QPStatus, str]] = {}
+    for sel, group in mpc.cast(pb, rows, level, profiles):
+        sol = solve_group(backend, group, effort=effort)
+        n = group.structure.n
+        good = sel[sol.solved]
+        X[good, :n] = sol.x[sol.solved]
+        X[good, n:] = 0.0  # [U; delta (nv); sigma (npos)]; npos > 0 only at level 2, where nv = Np
+        solved[good] = True
+        status[sel] = sol.status
+        its[sel], secs[sel] = sol.iterations, sol.seconds
+        failed.update({int(sel[r]): note for r, note in sol.notes.items()})
+    return X, solved, status, failed, its, secs
+
+
+def fallback_inputs(mpc: ChdvMpc, pb: Problems, rows: IntArray) -> FloatArray:
+    """Level 3: per run, the constant input among (brake, hold, accelerate) with the largest clearance.
+
+    Same-lane clearance first (a violation there is a collision course),
+    then the clearance to the ``POSITION`` rows. The candidates are the
+    physical limits ``limits.d_max``/``a_max``, not the profile's: even an
+    inactive driver brakes fully to avoid a crash.
+    """
+    x0 = pb.x0[rows]
+    free = rowdot(mpc.MxX, x0)
+    best_key: list[tuple[float, float]] | None = None
+    best_u = np.zeros(len(rows))
+    sub = Problems(
+        pb.role,
+        pb.side,
+        pb.runs[rows],
+        pb.profile[rows],
+        x0,
+        {r: b[rows] for r, b in pb.bounds.items()},
+        pb.x_track[rows],
+        pb.v_track[rows],
+        None,
+    )
+    for u in (mpc.d_max, 0.0, mpc.a_max):
+        x = free + rowdot(mpc.Sx, np.full((len(rows), mpc.Nc), u))
+        clear = mpc.clearance(sub, x)
+        lane = mpc.lane_clearance(sub, x)
+        keys = list(zip(np.minimum(lane, 0.0).tolist(), clear.tolist(), strict=True))
+        if best_key is None:
+            best_key, best_u[:] = keys, u
+            continue
+        for r in range(len(rows)):
+            if keys[r] > best_key[r]:
+                best_key[r], best_u[r] = keys[r], u
+    return best_u
+
+
+def score(mpc: ChdvMpc, problems: Sequence[Problems], sols: Sequence[Solutions]) -> FloatArray:
+    """Predicted clearance [m] per run: the worst margin of the near CHDVs' predicted states to their TCAV
+    rows (gap l1, circles) and to their hard same-lane and secondary rows (>= 0: all met)."""
+    out = np.full(len(sols[0].level), np.inf)
+    for pb, s in zip(problems, sols, strict=True):
+        out = np.minimum(out, np.minimum(mpc.clearance(pb, s.x), mpc.lane_clearance(pb, s.x)))
+    return out
