@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cavlc.core.lockstep import DEFAULT_WIDTH
+from cavlc.core.loop import DEFAULT_WIDTH
 from cavlc.experiments.executors import SpecBatches, batch_sizes, run_sweep
 from cavlc.experiments.plan import SweepError, SweepPlan, plan_sweep
 from cavlc.scenario import load_scenario

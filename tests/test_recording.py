@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,9 @@ from typer.testing import CliRunner
 
 from cavlc.cli import app
 from cavlc.core.config import Scenario
-from cavlc.core.loop import RunResult, StepRecord, run_scenario
+from cavlc.core.loop import run_scenario
+from cavlc.core.qp import Attempts, NativePiqp, QPGroup, QPStatus
+from cavlc.core.records import RunResult, StepRecord
 from cavlc.outputs.recording import (
     NO_VALUE,
     PLOTS,
@@ -311,19 +314,18 @@ def test_a_lane_change_sequence_records_every_manoeuvre(bilane: tuple[Scenario, 
     assert all(len(s) == 4 and all(len(strip) == Np + 1 for strip in s) for s in pred["LineStrips2D:strips"][:-1])
 
 
-class FailingAfterStart:
+class FailingAfterStart(NativePiqp):
     """PIQP, except that every QP 'fails' (numerically) for the 3 steps after the lane change starts
-    (a test double); also the observer that arms it, forwarding everything to a recorder."""
+    (a test double of a backend); also the observer that arms it, forwarding everything to a recorder."""
 
     def __init__(self, recorder: Recorder) -> None:
-        from cavlc.core.qp import QPSolver
+        super().__init__()
+        self.recorder, self.left = recorder, 0
 
-        self.inner, self.recorder, self.left = QPSolver("piqp"), recorder, 0
-
-    def solve(self, qp: Any) -> Any:
-        from cavlc.core.qp import QPResult, QPStatus
-
-        return QPResult(None, QPStatus.NUMERICAL, 0, 0.0) if self.left > 0 else self.inner.solve(qp)
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        if self.left > 0:
+            return Attempts([None] * len(rows), [QPStatus.NUMERICAL] * len(rows))
+        return super().solve(group, rows, effort)
 
     def on_event(self, event: Any) -> None:
         if event.kind == "lane_change_started":

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -132,35 +130,46 @@ def test_dask_local_cluster_equals_in_process(sweep_file: Path, reference: Path,
 # --------------------------------------------------------------------------- interruption and resume
 
 
+#: A sweep on 2 workers whose driver is killed (SIGKILL, with its workers) right after its second part is
+#: written: the crash happens at the same point every run, however fast the machine.
+KILLED_AFTER_TWO_PARTS = """
+import os, signal, sys
+from pathlib import Path
+from cavlc.experiments.executors import run_sweep
+from cavlc.experiments.plan import plan_sweep
+from cavlc.scenario import load_scenario
+
+class KillAfterTwoParts:
+    def start(self, total, done):
+        self.batches = 0
+    def advance(self, rows):  # called once a batch's part is written
+        self.batches += 1
+        if self.batches == 2:
+            os.killpg(os.getpgid(0), signal.SIGKILL)
+    def close(self):
+        pass
+
+run_sweep(plan_sweep(load_scenario(sys.argv[1])), Path(sys.argv[2]), workers=2, progress=KillAfterTwoParts())
+"""
+
+
 def test_resume_after_kill_equals_uninterrupted(sweep_file: Path, reference: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cavlc", "sweep", str(sweep_file), "--out", str(out), "--workers", "2"],
+    proc = subprocess.run(
+        [sys.executable, "-c", KILLED_AFTER_TWO_PARTS, str(sweep_file), str(out)],
         cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
+        capture_output=True,
+        start_new_session=True,  # its own process group: the kill takes the driver and its workers only
+        timeout=120,
     )
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(list((out / "parts").glob("part-*.parquet"))) >= 2:
-                break
-            time.sleep(0.01)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)  # the whole group this test started: driver and workers
-        proc.wait(timeout=30)
-    parts = list((out / "parts").glob("part-*.parquet"))
-    assert parts, "the sweep wrote no part before it was killed"
-    interrupted = not (out / "results.parquet").exists()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
+    assert len(list((out / "parts").glob("part-*.parquet"))) == 2
+    assert not (out / "results.parquet").exists(), "killed before the results were compacted"
     plan = plan_sweep(load_scenario(sweep_file))
     with pytest.raises(SweepError, match="pass --resume"):
         run_sweep(plan, out, workers=1)
     run = run_sweep(plan, out, workers=1, resume=True)
-    assert interrupted, "the sweep finished before it could be killed"
     assert 0 < run.skipped < 80 and run.ran == 80 - run.skipped
-    print(f"killed after {run.skipped} samples")
     assert table(out).equals(table(reference))
 
 
@@ -179,7 +188,7 @@ def test_a_failing_sample_becomes_an_error_row(
 ) -> None:
     plan = plan_sweep(load_scenario(sweep_file))
     bad = sample_scenario(plan, plan.spec(5))  # paired variants share seeds: fail this very scenario
-    real = worker.run_lockstep
+    real = worker.run_closed_loop
     calls: list[int] = []
 
     def flaky(scenarios: list[Scenario], **kwargs: object) -> object:
@@ -188,7 +197,7 @@ def test_a_failing_sample_becomes_an_error_row(
             raise FloatingPointError("injected failure")
         return real(scenarios, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(worker, "run_lockstep", flaky)
+    monkeypatch.setattr(worker, "run_closed_loop", flaky)
     run = run_sweep(plan, tmp_path, workers=1)
     assert run.errors == 1
     rows = pq.read_table(tmp_path / "results.parquet").to_pylist()

@@ -37,11 +37,12 @@ def transition_matrices(tau: float) -> tuple[FloatArray, FloatArray]:
     return A, B
 
 
-def step(state: FloatArray, u: float, tau: float) -> FloatArray:
-    """One step of eqs. 4-1/4-3: ``[x + v tau + u tau^2/2, v + u tau]``."""
-    A, B = transition_matrices(tau)
-    out: FloatArray = A @ state + B * u
-    return out
+def advance(x: FloatArray, v: FloatArray, u: FloatArray, tau: float) -> tuple[FloatArray, FloatArray]:
+    """One step of eqs. 4-1/4-3, elementwise over vehicles: ``(x + v tau + u tau^2/2, v + u tau)``.
+
+    The motion of every vehicle of the closed loop (the CHDVs; the TCAV along its longitudinal axis).
+    """
+    return x + v * tau + 0.5 * u * tau**2, v + u * tau
 
 
 def prediction_matrices(tau: float, Np: int, Nc: int) -> tuple[FloatArray, FloatArray]:
@@ -97,8 +98,8 @@ def expand_inputs(U: FloatArray, Np: int) -> FloatArray:
 def simulate(x0: FloatArray, inputs: FloatArray, tau: float) -> FloatArray:
     """Step-by-step integration; returns the states after each input, shape ``(len(inputs), 2)``."""
     out = np.zeros((inputs.shape[0], 2))
-    s = np.asarray(x0, dtype=np.float64).copy()
+    x, v = np.asarray(x0[:1], dtype=np.float64), np.asarray(x0[1:2], dtype=np.float64)
     for k, u in enumerate(inputs):
-        s = step(s, float(u), tau)
-        out[k] = s
+        x, v = advance(x, v, np.asarray(u, dtype=np.float64), tau)
+        out[k] = x[0], v[0]
     return out

@@ -21,6 +21,7 @@ Level -1: no solution and no fallback asked for (the loop decides then).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -57,9 +58,7 @@ class Solutions:
         """The rows ``rows`` (in that order)."""
         where = {int(old): new for new, old in enumerate(rows.tolist())}
         notes = {where[r]: n for r, n in self.notes.items() if r in where}
-        arrays = (self.U, self.x, self.v, self.slack0, self.level, self.last_status)
-        counts = (self.solved, self.failed, self.iterations, self.seconds)
-        return Solutions(*(a[rows] for a in arrays), *(a[rows] for a in counts), notes)
+        return dataclasses.replace(self, **{name: getattr(self, name)[rows] for name in _ARRAYS}, notes=notes)
 
     def put(self, rows: IntArray, other: Solutions) -> None:
         """Rows ``rows`` become ``other``'s (its notes replace theirs)."""
@@ -83,8 +82,11 @@ class Solutions:
         for s in parts:
             notes.update({offset + r: n for r, n in s.notes.items()})
             offset += len(s.level)
-        names = ("U", "x", "v", "slack0", "level", "last_status", "solved", "failed", "iterations", "seconds")
-        return Solutions(*(np.concatenate([getattr(s, n) for s in parts]) for n in names), notes)
+        arrays = {name: np.concatenate([getattr(s, name) for s in parts]) for name in _ARRAYS}
+        return dataclasses.replace(parts[0], **arrays, notes=notes)
+
+
+_ARRAYS = ("U", "x", "v", "slack0", "level", "last_status", "solved", "failed", "iterations", "seconds")
 
 
 def solve_ladder(

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cavlc.core import dynamics
 from cavlc.core.arrays import FloatArray, IntArray, concat, put, take
 from cavlc.core.config import ROLES, CooperationProfile, Scenario
 from cavlc.core.fallback import OPTIONS, Choice, Option, choose, eligible
@@ -82,7 +83,7 @@ from cavlc.core.records import (
     RunResult,
     StepRecord,
     Trace,
-    VehicleRow,
+    row_of,
 )
 from cavlc.core.traffic import SpeedDraw, draw_speeds, place_chdvs
 
@@ -717,9 +718,7 @@ class _Batch:
         self.x[idx], self.y[idx], self.v[idx], self.heading[idx] = advance(
             self.x[idx], self.y[idx], v, plans, on_path, tau
         )
-        cx, cv = self.cx[idx], self.cv[idx]
-        self.cx[idx] = cx + cv * tau + 0.5 * u * tau**2  # the double integrator (eqs. 4-1, 4-3)
-        self.cv[idx] = cv + u * tau
+        self.cx[idx], self.cv[idx] = dynamics.advance(self.cx[idx], self.cv[idx], u, tau)
         self.c_aprev[idx] = u
         self.step += 1
         target = np.where(self.phase[idx] == CHANGING, self.y_target[idx], self.y_origin[idx])
@@ -785,7 +784,7 @@ class _Batch:
             observer = self.observers[i]
             if observer is None:
                 continue
-            rows = tuple(VehicleRow(*(_plain(cols[c][n, v]) for c in TRACE_COLUMNS)) for v in range(5))
+            rows = tuple(row_of([cols[c][n, v] for c in TRACE_COLUMNS]) for v in range(5))
             effort = {
                 role: QpEffort(int(self.spent[i, r, 0]), int(self.spent[i, r, 1]), float(self.spent[i, r, 2]))
                 for r, role in enumerate(ROLES)
@@ -837,10 +836,6 @@ def _typed(name: str, values: NDArray[Any]) -> NDArray[Any]:
     if name in TEXT_COLUMNS:
         return values.astype(object)
     return values.astype(np.float64)
-
-
-def _plain(value: Any) -> Any:
-    return value.item() if isinstance(value, np.generic) else value
 
 
 __all__ = ["OPTIONS", "PER_RUN_FIELDS", "batch_key", "run_batch", "run_scenario"]

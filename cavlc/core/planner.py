@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cavlc.core import dynamics
 from cavlc.core.arrays import BoolArray, FloatArray, IntArray, take
 
 #: Relative tolerance on the lateral-acceleration bound.
@@ -227,8 +228,10 @@ def hold_lane(x: FloatArray, y: FloatArray, v: FloatArray, accel: FloatArray, pa
     xs, vs = _predict(x, v, accel, params)
     k = len(x)
     ys = np.repeat(y[:, None], params.Np, axis=1)
-    no_path = (np.zeros(k) for _ in range(7))  # x0, y0, length, y_end, c1, c2, c3: arrays of their own
-    return Plans(np.zeros(k, dtype=bool), *no_path, accel.copy(), np.ones(k, dtype=bool), xs, ys, vs)
+    x0, y0, length, y_end, c1, c2, c3 = (np.zeros(k) for _ in range(7))  # no path: arrays of their own
+    return Plans(
+        np.zeros(k, dtype=bool), x0, y0, length, y_end, c1, c2, c3, accel.copy(), np.ones(k, dtype=bool), xs, ys, vs
+    )
 
 
 def follow_path(x: FloatArray, v: FloatArray, paths: Plans, accel: FloatArray, params: PlannerParams) -> Plans:
@@ -357,9 +360,9 @@ def advance(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Move each TCAV one step at its plan's acceleration, along its path where ``on_path`` (else straight,
     heading 0); the speed never goes below 0. Returns ``(x, y, v, heading)``."""
-    a = np.maximum(plans.accel, -v / tau_s)
-    x_new = x + v * tau_s + 0.5 * a * tau_s * tau_s
-    v_new = np.maximum(v + a * tau_s, 0.0)
+    a = np.maximum(plans.accel, -v / tau_s)  # a braking TCAV stops within the step, it does not reverse
+    x_new, v_new = dynamics.advance(x, v, a, tau_s)
+    v_new = np.maximum(v_new, 0.0)
     y_new, heading = y.copy(), np.zeros(len(x))
     rows: IntArray = np.flatnonzero(on_path)
     if rows.size:

@@ -7,8 +7,9 @@ files, recordings, summaries) and the experiments.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -168,11 +169,15 @@ class Trace:
     def rows(self, where: NDArray[np.bool_] | None = None) -> list[VehicleRow]:
         """The rows (all, or where ``where``) as :class:`VehicleRow`."""
         cols = [self._columns[c] if where is None else self._columns[c][where] for c in TRACE_COLUMNS]
-        return [VehicleRow(*_plain(values)) for values in zip(*cols, strict=True)]
+        return [row_of(values) for values in zip(*cols, strict=True)]
 
 
-def _plain(values: tuple[object, ...]) -> tuple[object, ...]:
-    return tuple(v.item() if isinstance(v, np.generic) else v for v in values)
+def row_of(values: Sequence[Any]) -> VehicleRow:
+    """A :class:`VehicleRow` from one value per trace column (numpy scalars made plain)."""
+    plain: dict[str, Any] = {
+        c: v.item() if isinstance(v, np.generic) else v for c, v in zip(TRACE_COLUMNS, values, strict=True)
+    }
+    return VehicleRow(**plain)
 
 
 @dataclass(frozen=True, eq=False)

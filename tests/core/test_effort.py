@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from core_helpers import scenario
 
-from cavlc.core.loop import StepRecord, run_scenario
+from cavlc.core.loop import run_scenario
+from cavlc.core.records import StepRecord
 
 
 class _Steps:

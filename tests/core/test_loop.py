@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -23,8 +24,9 @@ from cavlc.core.config import (
     Traffic,
     builtin_profiles,
 )
-from cavlc.core.loop import TRACE_COLUMNS, Event, StepRecord, run_scenario
-from cavlc.core.qp import QP, QPResult, QPSolver, QPStatus
+from cavlc.core.loop import run_scenario
+from cavlc.core.qp import Attempts, NativePiqp, QPGroup, QPStatus, make_backend
+from cavlc.core.records import TRACE_COLUMNS, Event, StepRecord
 from cavlc.core.safety import check_trace
 
 KINDS = {
@@ -148,20 +150,20 @@ def test_observer_sees_every_step_and_event() -> None:
     assert check_trace(res.trace_columns(), sc).ok
 
 
-class FailingSolver:
-    """PIQP, except that while ``armed`` every QP 'fails' with ``status`` (a test double)."""
+class FailingSolver(NativePiqp):
+    """PIQP, except that while ``armed`` every QP 'fails' with ``status`` (a test double of a backend)."""
 
     def __init__(self, status: QPStatus) -> None:
-        self.inner = QPSolver("piqp")
+        super().__init__()
         self.status = status
         self.armed = False
         self.failed = 0
 
-    def solve(self, qp: QP) -> QPResult:
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
         if self.armed:
-            self.failed += 1
-            return QPResult(None, self.status, 0, 0.0)
-        return self.inner.solve(qp)
+            self.failed += len(rows)
+            return Attempts([None] * len(rows), [self.status] * len(rows))
+        return super().solve(group, rows, effort)
 
 
 class ArmAfterStart:
@@ -315,15 +317,19 @@ def test_other_backends_run_the_same_loop(backend: str) -> None:
 
 
 class _Recording:
-    """The scenario's own solver, keeping every QP it is given."""
+    """The scenario's own backend, keeping the structure of every QP it is given."""
 
     def __init__(self, sc: Scenario) -> None:
-        self.inner = QPSolver(sc.solver.backend, sc.solver.options_dict())
-        self.qps: list[QP] = []
+        self.inner = make_backend(sc.solver.backend, sc.solver.options_dict())
+        self.name, self.stats = self.inner.name, self.inner.stats
+        self.P: list[np.ndarray] = []
 
-    def solve(self, qp: QP) -> QPResult:
-        self.qps.append(qp)
-        return self.inner.solve(qp)
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        self.P.extend(group.structure.P for _ in rows)
+        return self.inner.solve(group, rows, effort)
+
+    def release(self, owner: int) -> None:
+        self.inner.release(owner)
 
 
 def test_jerk_is_counted_from_cruising_before_a_lane_change() -> None:
@@ -349,5 +355,5 @@ def test_every_chdv_qp_has_the_jerk_term_from_the_last_input(from_applied: bool)
     run_scenario(sc, solver=solver)
     mpc = ChdvMpc(sc)
     expected = mpc.Huu[0, 0] + (2.0 * mpc.w_jerk if from_applied else 0.0)
-    assert solver.qps and mpc.w_jerk > 0.0
-    assert all(qp.P[0, 0] == expected for qp in solver.qps)
+    assert solver.P and mpc.w_jerk > 0.0
+    assert all(P[0, 0] == expected for P in solver.P)
