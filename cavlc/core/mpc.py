@@ -72,22 +72,23 @@ def required_gap_m(gap_m: float, radius_m: float, margin_m: float) -> float:
     return max(gap_m, 2.0 * radius_m + margin_m)
 
 
-class Rows(enum.Enum):
-    """The constraint families of a CHDV's QP, in the order of ``G``'s blocks:
-    ``(name, the predicted state they bound, their sign relative to s)``."""
+class Rows(enum.StrEnum):
+    """The constraint families of a CHDV's QP, in the order of ``G``'s blocks."""
 
-    POSITION = ("position", "x", 1)  # s (x_k - b_k) <= sigma_k
-    VELOCITY = ("velocity", "v", 1)  # s (v_k - vb_k) <= delta_k
-    SAME_LANE = ("same_lane", "x", 1)  # s (x_k - c_k) <= 0
-    SECONDARY = ("secondary", "x", -1)  # -s (x_k - e_k) <= 0
+    POSITION = "position"  # s (x_k - b_k) <= sigma_k
+    VELOCITY = "velocity"  # s (v_k - vb_k) <= delta_k
+    SAME_LANE = "same_lane"  # s (x_k - c_k) <= 0
+    SECONDARY = "secondary"  # -s (x_k - e_k) <= 0
 
     @property
     def state(self) -> str:
-        return self.value[1]
+        """The predicted state the family bounds: position ``x`` or speed ``v``."""
+        return "v" if self is Rows.VELOCITY else "x"
 
     @property
     def sign(self) -> int:
-        return int(self.value[2])
+        """The family's sign relative to ``s``."""
+        return -1 if self is Rows.SECONDARY else 1
 
 
 NEAR_ROWS = (Rows.POSITION, Rows.VELOCITY, Rows.SAME_LANE, Rows.SECONDARY)

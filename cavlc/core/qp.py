@@ -68,8 +68,8 @@ class QPStatus(enum.Enum):
 class QPStructure:
     """What every QP of a group shares: ``P`` (n, n) and ``G`` (m, n), read-only.
 
-    Structures with equal ``key`` have equal matrices: a backend keeps its
-    set-up per key.
+    Structures with equal ``key`` have equal matrices. A backend keeps its
+    set-ups per structure object (made once per key by the MPC).
     """
 
     key: Hashable
@@ -190,8 +190,10 @@ def solve_group(
     solved = finite & (worst <= tolerance) & said
     X[~solved] = np.nan
     status[solved] = QPStatus.SOLVED
-    for i, r in enumerate(todo):
-        if solved[r]:
+    position = dict(zip(todo, range(len(todo)), strict=True)) if not solved.all() else {}
+    for r in np.flatnonzero(~solved).tolist():
+        i = position.get(r)
+        if i is None:  # never reached the backend: noted above
             continue
         s, msg = att.status[i], att.messages.get(i, "")
         if s is QPStatus.ERROR:
@@ -207,12 +209,28 @@ def solve_group(
 
 
 def _bounds_problem(lb: FloatArray, ub: FloatArray, n: int, tolerance: float) -> str:
-    """What is wrong with a group's bounds ("" if nothing; "lb > ub" makes every QP infeasible)."""
+    """What is wrong with a group's bounds ("" if nothing; "lb > ub" makes every QP infeasible).
+
+    Groups mostly share a few read-only bound arrays: their verdict is kept by identity.
+    """
+    key = (id(lb), id(ub), n, tolerance)
+    known = _BOUNDS_SEEN.get(key)
+    if known is not None and known[0] is lb and known[1] is ub:
+        return known[2]
     if lb.shape != (n,) or ub.shape != (n,):
-        return f"lb and ub must be ({n},), got {lb.shape} and {ub.shape}"
-    if np.isnan(lb).any() or np.isnan(ub).any():
-        return "lb and ub must not be NaN"
-    return "lb > ub" if bool((lb > ub + tolerance).any()) else ""
+        problem = f"lb and ub must be ({n},), got {lb.shape} and {ub.shape}"
+    elif np.isnan(lb).any() or np.isnan(ub).any():
+        problem = "lb and ub must not be NaN"
+    else:
+        problem = "lb > ub" if bool((lb > ub + tolerance).any()) else ""
+    if not (lb.flags.writeable or ub.flags.writeable):  # arrays that cannot change: the verdict holds
+        if len(_BOUNDS_SEEN) > 256:
+            _BOUNDS_SEEN.clear()
+        _BOUNDS_SEEN[key] = (lb, ub, problem)
+    return problem
+
+
+_BOUNDS_SEEN: dict[tuple[int, int, int, float], tuple[FloatArray, FloatArray, str]] = {}
 
 
 def _vector_problem(q: FloatArray, h: FloatArray) -> str:
@@ -234,19 +252,19 @@ def structure(key: Hashable, P: FloatArray, G: FloatArray) -> QPStructure:
 
 
 class _PerOwner:
-    """A backend's solver objects, per structure key and owner, and what each owner holds."""
+    """A backend's solver objects, per structure and owner, and the structures each owner holds one of."""
 
     def __init__(self) -> None:
-        self.by_key: dict[Hashable, dict[int, Any]] = {}
-        self.keys_of: dict[int, list[Hashable]] = {}
+        self.by_key: dict[QPStructure, dict[int, Any]] = {}
+        self.keys_of: dict[int, list[QPStructure]] = {}
 
-    def of(self, key: Hashable) -> dict[int, Any]:
+    def of(self, key: QPStructure) -> dict[int, Any]:
         got = self.by_key.get(key)
         if got is None:
             got = self.by_key[key] = {}
         return got
 
-    def add(self, key: Hashable, owner: int, solver: Any) -> None:
+    def add(self, key: QPStructure, owner: int, solver: Any) -> None:
         self.by_key[key][owner] = solver
         self.keys_of.setdefault(owner, []).append(key)
 
@@ -259,15 +277,16 @@ class _PerOwner:
 
 
 @functools.cache
-def _piqp_statuses() -> dict[Any, QPStatus]:
+def _piqp_statuses() -> dict[int, QPStatus]:
+    """PIQP's statuses by their integer value (a lookup by the enum object hashes it in Python: slower)."""
     import piqp
 
     return {
-        piqp.PIQP_SOLVED: QPStatus.SOLVED,
-        piqp.PIQP_PRIMAL_INFEASIBLE: QPStatus.INFEASIBLE,
-        piqp.PIQP_DUAL_INFEASIBLE: QPStatus.INFEASIBLE,
-        piqp.PIQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
-        piqp.PIQP_NUMERICS: QPStatus.NUMERICAL,
+        piqp.PIQP_SOLVED.value: QPStatus.SOLVED,
+        piqp.PIQP_PRIMAL_INFEASIBLE.value: QPStatus.INFEASIBLE,
+        piqp.PIQP_DUAL_INFEASIBLE.value: QPStatus.INFEASIBLE,
+        piqp.PIQP_MAX_ITER_REACHED.value: QPStatus.MAX_ITER,
+        piqp.PIQP_NUMERICS.value: QPStatus.NUMERICAL,
     }
 
 
@@ -302,7 +321,7 @@ class NativePiqp:
         self.timings = bool(self.options.get("compute_timings", False))
         self.stats = SolveStats()
         self._solvers = _PerOwner()
-        self._fortran: dict[Hashable, tuple[FloatArray, FloatArray]] = {}
+        self._fortran: dict[QPStructure, tuple[FloatArray, FloatArray]] = {}
         self._statuses = _piqp_statuses()
 
     def new_solver(self) -> Any:
@@ -321,11 +340,11 @@ class NativePiqp:
 
     def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
         st = group.structure
-        mats = self._fortran.get(st.key)
+        mats = self._fortran.get(st)
         if mats is None:
-            mats = self._fortran[st.key] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
+            mats = self._fortran[st] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
         P_f, G_f = mats
-        per = self._solvers.of(st.key)
+        per = self._solvers.of(st)
         lb, ub, owners, statuses = group.lb, group.ub, group.owners, self._statuses
         q_rows, h_rows = list(group.q), list(group.h)  # row views
         xs: list[Any] = []
@@ -342,10 +361,10 @@ class NativePiqp:
                 if d is None:
                     d = self.new_solver()
                     d.setup(P=P_f, c=q, G=G_f, h_u=h, x_l=lb, x_u=ub)
-                    self._solvers.add(st.key, owner, d)
+                    self._solvers.add(st, owner, d)
                     setups += 1
                 d.update(c=q, h_u=h, x_l=lb, x_u=ub)
-                status.append(statuses.get(d.solve(), QPStatus.ERROR))
+                status.append(statuses.get(d.solve().value, QPStatus.ERROR))
                 res = d.result
                 xs.append(res.x)  # a view: read by solve_group before this owner's next solve
                 if self.timings:  # PIQP's own time, for benchmarks only
@@ -395,7 +414,7 @@ class NativeDaqp:
             raise ValueError(f"unknown daqp settings {unknown}; expected keys of daqp.Model().settings")
         self.stats = SolveStats()
         self._models = _PerOwner()
-        self._writable: dict[Hashable, tuple[FloatArray, FloatArray]] = {}
+        self._writable: dict[QPStructure, tuple[FloatArray, FloatArray]] = {}
         self._flags = {1: QPStatus.SOLVED, 2: QPStatus.SOLVED, -1: QPStatus.INFEASIBLE, -4: QPStatus.MAX_ITER}
 
     def release(self, owner: int) -> None:
@@ -406,11 +425,11 @@ class NativeDaqp:
 
     def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
         st = group.structure
-        mats = self._writable.get(st.key)
+        mats = self._writable.get(st)
         if mats is None:  # DAQP's binding takes writable buffers only
-            mats = self._writable[st.key] = (st.P.copy(), st.G.copy())
+            mats = self._writable[st] = (st.P.copy(), st.G.copy())
         P, G = mats
-        per = self._models.of(st.key)
+        per = self._models.of(st)
         k = len(group.owners)
         upper = np.concatenate([np.broadcast_to(group.ub, (k, st.n)), group.h], axis=1)
         lower = np.concatenate([np.broadcast_to(group.lb, (k, st.n)), np.full((k, st.m), -np.inf)], axis=1)
@@ -430,7 +449,7 @@ class NativeDaqp:
                     if self.options:
                         d.settings = self.options
                     d.setup(P, group.q[r], G, upper[r], lower[r], sense)
-                    self._models.add(st.key, owner, d)
+                    self._models.add(st, owner, d)
                     self.stats.setups += 1
                 else:
                     d.update(f=group.q[r], bupper=upper[r], blower=lower[r])
@@ -470,7 +489,7 @@ class Qpsolvers:
         self.name = name
         self.options = dict(options or {})
         self.stats = SolveStats()
-        self._writable: dict[Hashable, tuple[FloatArray, FloatArray]] = {}
+        self._writable: dict[QPStructure, tuple[FloatArray, FloatArray]] = {}
 
     def release(self, owner: int) -> None:
         return None
@@ -479,9 +498,9 @@ class Qpsolvers:
         import qpsolvers
 
         st = group.structure
-        mats = self._writable.get(st.key)
+        mats = self._writable.get(st)
         if mats is None:  # some bindings (daqp) refuse read-only buffers, and none may change shared arrays
-            mats = self._writable[st.key] = (st.P.copy(), st.G.copy())
+            mats = self._writable[st] = (st.P.copy(), st.G.copy())
         P, G = mats
         xs: list[Any] = []
         status: list[QPStatus] = []
