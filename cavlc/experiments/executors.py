@@ -49,9 +49,9 @@ from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_
 MAX_POOL_RESTARTS = 3
 #: Batches in flight per worker (bounds memory and the work lost on interruption).
 IN_FLIGHT_PER_WORKER = 2
-#: What a pool worker imports before its first sample: the closed loop, and the solvers it builds for
-#: every run (``QPSolver`` imports qpsolvers, which imports every installed backend). The fork server
-#: imports them once; spawned workers each imported them again, the first batch paying the solvers'.
+#: What a pool worker imports before its first sample: the closed loop and PIQP, the default backend
+#: (another backend is imported at its first batch). The fork server imports them once; spawned workers
+#: each imported them again, the first batch paying for it.
 WORKER_PRELOAD = ("cavlc.experiments.worker", "piqp")
 
 
@@ -113,11 +113,12 @@ def batch_sizes(n: int, workers: int) -> list[int]:
     """``n`` samples cut into equal batches (sizes differ by at most 1): 2 per worker, or more of
     them, still a multiple of ``workers``, where a batch would exceed ``DEFAULT_WIDTH`` (256) samples.
 
-    A batch runs in lockstep: besides its cost per sample it has a fixed cost (its steps' array work,
-    stepped until its slowest run ends; about 50 ms for the quick fig7 batches here), which many small
-    batches pay many times over, and equal batches, as many per worker, end together. Measured on the
+    A batch's runs step together (:func:`cavlc.core.loop.run_batch`): besides its cost per sample it
+    has a fixed cost (its steps' array work, stepped until its slowest run ends; about 50 ms for the
+    quick fig7 batches here), which many small batches pay many times over, and equal batches, as many
+    per worker, end together. Measured on the
     quick fig7 sweep (640 samples, 2 workers): 4 batches of 160 took 2.53 s, 13 batches shrinking
-    from 80 to 15 towards the end (the single-run engine's taper) 3.02 s.
+    from 80 to 15 towards the end (the taper used before) 3.02 s.
     """
     if n <= 0:
         return []

@@ -118,7 +118,7 @@ def run_sample(plan: SweepPlan, spec: SampleSpec) -> Row:
 
 
 def run_batch(plan: SweepPlan, specs: Sequence[SampleSpec]) -> list[Row]:
-    """Run samples together in lockstep (the unit of work sent to a worker).
+    """Run samples together as one batch of the closed loop (the unit of work sent to a worker).
 
     If the batch raises, its samples are run again one at a time
     (:func:`run_sample`), so that only the samples that fail become error rows.
