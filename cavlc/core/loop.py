@@ -284,56 +284,28 @@ class _Batch:
         self.qp_solved[i] = self.qp_failed[i] = self.relaxations[i] = self.fallbacks[i] = 0
         self.jerk_chdv[i] = self.jerk_tcav[i] = 0.0
 
-    def _released_rows(self, i: int) -> None:
-        """The last rows of lane change ``lc[i]``'s CHDVs (phase ``released``)."""
-        n = 4
-        zeros = np.zeros(n)
-        self._rows(
-            np.array([i]),
-            n,
-            {
-                "step": np.full(n, self.step, dtype=np.int64),
-                "t": np.full(n, self.t),
-                "vehicle": self.c_ids[i, 1:],
-                "role": _ROLE_NAMES[1:],
-                "lane_change": np.full(n, self.lc[i], dtype=np.int64),
-                "lane": np.full(n, self.c_lane[i], dtype=np.int64),
-                "phase": np.full(n, "released", dtype=object),
-                "x": self.cx[i].copy(),
-                "y": np.full(n, self.road.lane_center_y_m(float(self.c_lane[i]))),
-                "v": self.cv[i].copy(),
-                "a": zeros,
-                "jerk": zeros,
-                "heading": zeros,
-                "slack": zeros,
-                "status": np.full(n, "released", dtype=object),
-            },
-        )
-
-    def _final_row(self, i: int) -> None:
-        """The TCAV's final state (phase ``final``)."""
-        z = np.zeros(1)
-        self._rows(
-            np.array([i]),
-            1,
-            {
-                "step": np.array([self.step], dtype=np.int64),
-                "t": np.array([self.t]),
-                "vehicle": self.c_ids[i, :1],
-                "role": _ROLE_NAMES[:1],
-                "lane_change": np.array([self.lc[i]], dtype=np.int64),
-                "lane": np.array([self.origin[i]], dtype=np.int64),
-                "phase": np.array(["final"], dtype=object),
-                "x": self.x[i : i + 1].copy(),
-                "y": self.y[i : i + 1].copy(),
-                "v": self.v[i : i + 1].copy(),
-                "a": z,
-                "jerk": z,
-                "heading": self.heading[i : i + 1].copy(),
-                "slack": z,
-                "status": np.array(["final"], dtype=object),
-            },
-        )
+    def _still_rows(self, i: int, who: slice, lane: int, phase: str, x: FloatArray, y: FloatArray, v: FloatArray,
+                    heading: FloatArray) -> None:  # fmt: skip
+        """Rows of run ``i``'s vehicles ``who`` (of TCAV, then ROLES) that no longer move: ``phase`` in phase and
+        status, no input. The CHDVs of a finished lane change (``released``), the TCAV at the end (``final``)."""
+        n = len(x)
+        z, text = np.zeros(n), np.full(n, phase, dtype=object)
+        ints = {
+            c: np.full(n, value, dtype=np.int64)
+            for c, value in (("step", self.step), ("lane_change", self.lc[i]), ("lane", lane))
+        }
+        cols = {"t": np.full(n, self.t), "vehicle": self.c_ids[i, who], "role": _ROLE_NAMES[who], "phase": text}
+        cols |= {
+            "x": x.copy(),
+            "y": y.copy(),
+            "v": v.copy(),
+            "a": z,
+            "jerk": z,
+            "heading": heading.copy(),
+            "slack": z,
+            "status": text,
+        }
+        self._rows(np.array([i]), n, ints | cols)
 
     def _end(self, i: int) -> None:
         """After lane change ``lc[i]`` stopped (completed, failed, aborted): its last rows and statistics; then
@@ -343,8 +315,10 @@ class _Batch:
             out.end_t_s = self.t
             if not math.isnan(out.start_t_s):
                 out.duration_s = self.t - out.start_t_s
-        self._released_rows(i)
         lane_y = self.road.lane_center_y_m(float(self.c_lane[i]))
+        self._still_rows(
+            i, slice(1, 5), int(self.c_lane[i]), "released", self.cx[i], np.full(4, lane_y), self.cv[i], np.zeros(4)
+        )
         md = np.minimum(self.min_dist[i], np.hypot(self.cx[i] - self.x[i], lane_y - self.y[i]))
         out.min_center_distance_m = {r: float(md[k]) for k, r in enumerate(ROLES)}
         out.qp_solved, out.qp_failed = int(self.qp_solved[i]), int(self.qp_failed[i])
@@ -361,7 +335,10 @@ class _Batch:
             later = LaneChangeOutcome(index=k, target_lane=sc.lane_changes[k].target_lane)
             later.reason = "an earlier lane change did not complete"
             self.outcomes[i].append(later)
-        self._final_row(i)
+        one = slice(i, i + 1)
+        self._still_rows(
+            i, slice(0, 1), int(self.origin[i]), "final", self.x[one], self.y[one], self.v[one], self.heading[one]
+        )
         self.active[i] = False
         self.end_step[i] = self.step
         self.backend.release(i)

@@ -41,9 +41,9 @@ import functools
 import math
 import time
 import warnings
-from collections.abc import Hashable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -386,6 +386,34 @@ class NativePiqp:
         return Attempts(xs, status, messages, its, secs)
 
 
+#: One QP of a group (its row): ``(x, status, iterations, message)``; raising is a failure of the backend.
+SolveOne = Callable[[int], tuple[Any, QPStatus, int, str]]
+
+
+def _each(group: QPGroup, rows: Sequence[int], effort: bool, one: SolveOne, drop: Callable[[int], None]) -> Attempts:
+    """The QPs ``rows`` one by one through ``one``; an exception drops that owner's state (``drop``)."""
+    xs: list[Any] = []
+    status: list[QPStatus] = []
+    messages: dict[int, str] = {}
+    its: list[int] = []
+    secs: list[float] = []
+    for i, r in enumerate(rows):
+        t0 = time.perf_counter()
+        try:
+            x, s, n, said = one(r)
+        except Exception as exc:  # a backend failure is a status
+            drop(group.owners[r])
+            x, s, n, said = None, QPStatus.ERROR, 0, f"{type(exc).__name__}: {exc}"
+        xs.append(x)
+        status.append(s)
+        if said:
+            messages[i] = said
+        if effort:
+            its.append(n)
+            secs.append(time.perf_counter() - t0)
+    return Attempts(xs, status, messages, its if effort else None, secs if effort else None)
+
+
 @functools.cache
 def daqp_setting_names() -> frozenset[str]:
     import daqp
@@ -397,12 +425,19 @@ class NativeDaqp:
     """``daqp.Model`` per owner and structure (DAQP, a dual active-set solver): set up once, then
     ``update`` + ``solve``, each solve warm-started from that owner's previous active set.
 
-    DAQP takes ``blower <= [z; G z] <= bupper``: the bounds come first. Its
-    exit flags: 1 (and 2, soft optimum) solved, -1 infeasible, -4 iteration
-    limit, others numerical. Options are DAQP settings (``primal_tol``, ...).
+    DAQP takes ``blower <= [z; G z] <= bupper``: the bounds come first, and
+    writable buffers only. Its exit flags: 1 (and 2, soft optimum) solved, -1
+    infeasible, -4 iteration limit, others numerical. Options are DAQP settings
+    (``primal_tol``, ...).
     """
 
     name = "daqp"
+    _FLAGS: ClassVar[dict[int, QPStatus]] = {
+        1: QPStatus.SOLVED,
+        2: QPStatus.SOLVED,
+        -1: QPStatus.INFEASIBLE,
+        -4: QPStatus.MAX_ITER,
+    }
 
     def __init__(self, options: Mapping[str, Any] | None = None) -> None:
         import daqp
@@ -415,7 +450,6 @@ class NativeDaqp:
         self.stats = SolveStats()
         self._models = _PerOwner()
         self._writable: dict[QPStructure, tuple[FloatArray, FloatArray]] = {}
-        self._flags = {1: QPStatus.SOLVED, 2: QPStatus.SOLVED, -1: QPStatus.INFEASIBLE, -4: QPStatus.MAX_ITER}
 
     def release(self, owner: int) -> None:
         self._models.release(owner)
@@ -425,50 +459,31 @@ class NativeDaqp:
 
     def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
         st = group.structure
-        mats = self._writable.get(st)
-        if mats is None:  # DAQP's binding takes writable buffers only
-            mats = self._writable[st] = (st.P.copy(), st.G.copy())
-        P, G = mats
+        if st not in self._writable:
+            self._writable[st] = (st.P.copy(), st.G.copy())
+        P, G = self._writable[st]
         per = self._models.of(st)
         k = len(group.owners)
         upper = np.concatenate([np.broadcast_to(group.ub, (k, st.n)), group.h], axis=1)
         lower = np.concatenate([np.broadcast_to(group.lb, (k, st.n)), np.full((k, st.m), -np.inf)], axis=1)
-        sense = np.zeros(st.n + st.m, dtype=np.int32)
-        xs: list[Any] = []
-        status: list[QPStatus] = []
-        messages: dict[int, str] = {}
-        its: list[int] | None = [] if effort else None
-        secs: list[float] | None = [] if effort else None
-        for i, r in enumerate(rows):
+
+        def one(r: int) -> tuple[Any, QPStatus, int, str]:
             owner = group.owners[r]
-            t0 = time.perf_counter() if effort else 0.0
-            try:
-                d = per.get(owner)
-                if d is None:
-                    d = self._daqp.Model()
-                    if self.options:
-                        d.settings = self.options
-                    d.setup(P, group.q[r], G, upper[r], lower[r], sense)
-                    self._models.add(st, owner, d)
-                    self.stats.setups += 1
-                else:
-                    d.update(f=group.q[r], bupper=upper[r], blower=lower[r])
-                x, _, flag, info = d.solve()
-                xs.append(x)
-                status.append(self._flags.get(int(flag), QPStatus.NUMERICAL))
-                if its is not None and secs is not None:
-                    its.append(int(info["iterations"]))
-                    secs.append(time.perf_counter() - t0)
-            except Exception as exc:
-                per.pop(owner, None)
-                xs.append(None)
-                status.append(QPStatus.ERROR)
-                messages[i] = f"{type(exc).__name__}: {exc}"
-                if its is not None and secs is not None:
-                    its.append(0)
-                    secs.append(time.perf_counter() - t0)
+            d = per.get(owner)
+            if d is None:
+                d = self._daqp.Model()
+                if self.options:
+                    d.settings = self.options
+                d.setup(P, group.q[r], G, upper[r], lower[r], np.zeros(st.n + st.m, dtype=np.int32))
+                self._models.add(st, owner, d)
+                self.stats.setups += 1
+            else:
+                d.update(f=group.q[r], bupper=upper[r], blower=lower[r])
+            x, _, flag, info = d.solve()
+            return x, self._FLAGS.get(int(flag), QPStatus.NUMERICAL), int(info["iterations"]), ""
+
         self.stats.qps += len(rows)
-        return Attempts(xs, status, messages, its, secs)
+        return _each(group, rows, effort, one, lambda owner: per.pop(owner, None))
 
 
 @functools.cache
@@ -480,8 +495,8 @@ def qpsolvers_backends() -> frozenset[str]:
 
 class Qpsolvers:
     """Any backend installed for ``qpsolvers``: ``qpsolvers.solve_problem(problem, solver=name, **options)``
-    per QP (no state is kept between solves). A backend's warnings are not let out: what they say
-    becomes the QP's message."""
+    per QP (no state is kept between solves; qpsolvers reports no iterations). A backend's warnings
+    are not let out: what they say becomes the QP's message."""
 
     def __init__(self, name: str, options: Mapping[str, Any] | None = None) -> None:
         if name not in qpsolvers_backends():
@@ -498,38 +513,23 @@ class Qpsolvers:
         import qpsolvers
 
         st = group.structure
-        mats = self._writable.get(st)
-        if mats is None:  # some bindings (daqp) refuse read-only buffers, and none may change shared arrays
-            mats = self._writable[st] = (st.P.copy(), st.G.copy())
-        P, G = mats
-        xs: list[Any] = []
-        status: list[QPStatus] = []
-        messages: dict[int, str] = {}
-        its: list[int] | None = [] if effort else None
-        secs: list[float] | None = [] if effort else None
-        for i, r in enumerate(rows):
-            t0 = time.perf_counter()
-            problem = qpsolvers.Problem(
-                P, group.q[r].copy(), G, group.h[r].copy(), None, None, group.lb.copy(), group.ub.copy()
-            )
-            try:
-                with warnings.catch_warnings(record=True) as caught:
-                    warnings.simplefilter("always")
-                    sol = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
-                said = "; ".join(dict.fromkeys(str(w.message) for w in caught if "scipy.sparse" not in str(w.message)))
-                xs.append(None if sol.x is None else np.array(sol.x, dtype=np.float64))
-                status.append(QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE)
-                if said:
-                    messages[i] = said
-            except Exception as exc:
-                xs.append(None)
-                status.append(QPStatus.ERROR)
-                messages[i] = f"{type(exc).__name__}: {exc}"
-            if its is not None and secs is not None:
-                its.append(0)  # qpsolvers reports no iterations for every backend
-                secs.append(time.perf_counter() - t0)
+        if st not in self._writable:  # some bindings (daqp) refuse read-only buffers; none may change shared ones
+            self._writable[st] = (st.P.copy(), st.G.copy())
+        P, G = self._writable[st]
+
+        def one(r: int) -> tuple[Any, QPStatus, int, str]:
+            q, h, lb, ub = group.q[r].copy(), group.h[r].copy(), group.lb.copy(), group.ub.copy()
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                sol = qpsolvers.solve_problem(
+                    qpsolvers.Problem(P, q, G, h, None, None, lb, ub), solver=self.name, **self.options
+                )
+            said = "; ".join(dict.fromkeys(str(w.message) for w in caught if "scipy.sparse" not in str(w.message)))
+            x = None if sol.x is None else np.array(sol.x, dtype=np.float64)
+            return x, QPStatus.SOLVED if sol.found else QPStatus.INFEASIBLE, 0, said
+
         self.stats.qps += len(rows)
-        return Attempts(xs, status, messages, its, secs)
+        return _each(group, rows, effort, one, lambda owner: None)
 
 
 def make_backend(name: str, options: Mapping[str, Any] | None = None) -> QPBackend:
@@ -543,6 +543,9 @@ def make_backend(name: str, options: Mapping[str, Any] | None = None) -> QPBacke
 
 
 def max_violation(G: FloatArray, h: FloatArray, lb: FloatArray, ub: FloatArray, x: FloatArray) -> float:
-    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` of one ``x`` (0 when all hold; NaN if NaN)."""
+    """Largest violation of ``G x <= h`` and ``lb <= x <= ub`` of one ``x`` (0 when all hold; NaN if NaN).
+
+    Written apart from :func:`solve_group`'s batched check, for checking a solution on its own.
+    """
     worst = max(float(np.max(G @ x - h)) if G.shape[0] else 0.0, float(np.max(lb - x)), float(np.max(x - ub)), 0.0)
     return math.nan if np.isnan(x).any() else worst
