@@ -145,19 +145,22 @@ class Plans:
 
 def distance_travelled(v0: FloatArray, a: FloatArray, t: FloatArray) -> FloatArray:
     """Distance [m] after ``t`` at constant acceleration, the speed never going below 0 (broadcast)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t = np.where(a < 0.0, np.minimum(t, v0 / -a), t)
-    out: FloatArray = v0 * t + 0.5 * a * t * t
+        out: FloatArray = v0 * t + 0.5 * a * t * t
     return out
 
 
 def time_to_travel(v0: FloatArray, a: FloatArray, d: FloatArray) -> FloatArray:
-    """Time [s] to cover ``d`` at constant acceleration (inf if never reached)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    """Time [s] to cover ``d`` >= 0 from speed ``v0`` >= 0 at constant acceleration (inf if never reached).
+
+    The root of ``v0 t + a t^2 / 2 = d``, written ``2 d / (v0 + sqrt(v0^2 + 2 a d))`` so that it does not
+    cancel as ``a`` goes to 0 (where it tends to ``d / v0``).
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         disc = v0 * v0 + 2.0 * a * d
-        moving = np.where(v0 > 0, d / v0, np.inf)
-        accel = np.where(disc < 0.0, np.inf, (-v0 + np.sqrt(np.maximum(disc, 0.0))) / a)
-    out: FloatArray = np.where(np.abs(a) < 1e-12, moving, accel)
+        t = np.where(disc < 0.0, np.inf, 2.0 * d / (v0 + np.sqrt(np.maximum(disc, 0.0))))
+    out: FloatArray = np.where(d <= 0.0, 0.0, np.where(np.isnan(t), np.inf, t))
     return out
 
 
@@ -264,9 +267,10 @@ def _candidates(
         return roll_ok, roll_ok, peak
     end_x = x[:, None] + d
     gap = params.end_gap_m
-    win_ok = (end_x >= window.fhdv1_x_m[:, None] + window.fhdv1_v_mps[:, None] * T + gap) & (
-        end_x <= window.phdv1_x_m[:, None] + window.phdv1_v_mps[:, None] * T - gap
-    )
+    with np.errstate(invalid="ignore"):  # a standing CHDV at an end time never reached: 0 * inf (not in the window)
+        win_ok = (end_x >= window.fhdv1_x_m[:, None] + window.fhdv1_v_mps[:, None] * T + gap) & (
+            end_x <= window.phdv1_x_m[:, None] + window.phdv1_v_mps[:, None] * T - gap
+        )
     return roll_ok & win_ok, roll_ok, peak
 
 

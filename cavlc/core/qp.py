@@ -161,35 +161,36 @@ def solve_group(
 ) -> GroupSolution:
     """Solve ``group`` with ``backend`` and check every solution (the module docstring)."""
     st, Q, H, lb, ub = group.structure, group.q, group.h, group.lb, group.ub
-    k, n = Q.shape
-    status = np.full(k, QPStatus.ERROR, dtype=object)
-    notes: dict[int, tuple[QPStatus, str]] = {}
-    iterations, seconds = np.zeros(k, dtype=np.int64), np.zeros(k)
-    X = np.full((k, n), np.nan)
-    valid = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
-    problem = _bounds_problem(lb, ub, n, tolerance)
+    k = len(group.owners)
+    nothing = (np.full((k, st.n), np.nan), np.zeros(k, dtype=bool), np.full(k, QPStatus.ERROR, dtype=object))
+    out = GroupSolution(*nothing, {}, np.zeros(k, dtype=np.int64), np.zeros(k))
+    problem = _group_problem(group, tolerance)
     if problem == "lb > ub":  # every QP of the group is infeasible
-        status[:] = QPStatus.INFEASIBLE
-        return GroupSolution(X, np.zeros(k, dtype=bool), status, notes, iterations, seconds)
-    todo = [] if problem else np.flatnonzero(valid).tolist()
-    for r in np.flatnonzero(~valid).tolist() if not problem else range(k):
-        notes[r] = (QPStatus.ERROR, problem or _vector_problem(Q[r], H[r]))
-    att = backend.solve(group, todo, effort) if todo else Attempts([], [])
+        out.status[:] = QPStatus.INFEASIBLE
+    if problem:
+        out.notes.update({r: (QPStatus.ERROR, problem) for r in range(k)} if problem != "lb > ub" else {})
+        return out
+    valid = _valid_rows(Q, H)
+    out.notes.update({r: (QPStatus.ERROR, _vector_problem(Q[r], H[r])) for r in np.flatnonzero(~valid).tolist()})
+    todo = np.flatnonzero(valid).tolist()
+    att = _attempt(backend, group, todo, effort)
+    X = out.x
     got = [i for i, x in enumerate(att.x) if x is not None]
     if got:
         X[[todo[i] for i in got]] = att.x if len(got) == len(todo) else [att.x[i] for i in got]
     if effort and att.iterations is not None and att.seconds is not None and todo:
-        iterations[todo], seconds[todo] = att.iterations, att.seconds
+        out.iterations[todo], out.seconds[todo] = att.iterations, att.seconds
     finite = np.isfinite(np.add.reduce(X, axis=1))
     with np.errstate(invalid="ignore"):
         worst = np.maximum.reduce(rowdot(st.G, X) - H, axis=1) if st.m else np.zeros(k)
-        worst = np.maximum(worst, np.maximum.reduce(lb - X, axis=1))
-        worst = np.maximum(np.maximum(worst, np.maximum.reduce(X - ub, axis=1)), 0.0)
+        worst = np.maximum(np.maximum(worst, np.maximum.reduce(lb - X, axis=1)), np.maximum.reduce(X - ub, axis=1))
+        worst = np.maximum(worst, 0.0)
     said = np.zeros(k, dtype=bool)
     said[todo] = [s is QPStatus.SOLVED for s in att.status]
-    solved = finite & (worst <= tolerance) & said
+    solved = out.solved
+    solved[:] = finite & (worst <= tolerance) & said
     X[~solved] = np.nan
-    status[solved] = QPStatus.SOLVED
+    out.status[solved] = QPStatus.SOLVED
     position = dict(zip(todo, range(len(todo)), strict=True)) if not solved.all() else {}
     for r in np.flatnonzero(~solved).tolist():
         i = position.get(r)
@@ -202,16 +203,38 @@ def solve_group(
             s, msg = (QPStatus.NUMERICAL if s is QPStatus.SOLVED else s), msg or "no finite x"
         elif s is QPStatus.SOLVED:
             s, msg = QPStatus.NUMERICAL, f"residual {float(worst[r]):.3g} above tolerance {tolerance:.3g}"
-        status[r] = s
+        out.status[r] = s
         if s is not QPStatus.INFEASIBLE:
-            notes[r] = (s, msg)
-    return GroupSolution(X, solved, status, notes, iterations, seconds)
+            out.notes[r] = (s, msg)
+    return out
+
+
+def _attempt(backend: QPBackend, group: QPGroup, todo: list[int], effort: bool) -> Attempts:
+    """The backend's attempts at the QPs ``todo``; if the backend itself raises, each of them is an error."""
+    if not todo:
+        return Attempts([], [])
+    try:
+        return backend.solve(group, todo, effort)
+    except Exception as exc:  # nothing a backend does escapes as an exception
+        said = f"{type(exc).__name__}: {exc}"
+        for owner in {group.owners[r] for r in todo}:
+            backend.release(owner)  # its state may be half-updated
+        return Attempts([None] * len(todo), [QPStatus.ERROR] * len(todo), dict.fromkeys(range(len(todo)), said))
+
+
+def _group_problem(group: QPGroup, tolerance: float) -> str:
+    """What is wrong with a group as a whole ("" if nothing; "lb > ub" makes every QP infeasible)."""
+    st, k = group.structure, len(group.owners)
+    if group.q.shape != (k, st.n) or group.h.shape != (k, st.m):
+        return f"q must be ({k}, {st.n}) and h ({k}, {st.m}), got {group.q.shape} and {group.h.shape}"
+    return _bounds_problem(group.lb, group.ub, st.n, tolerance)
 
 
 def _bounds_problem(lb: FloatArray, ub: FloatArray, n: int, tolerance: float) -> str:
     """What is wrong with a group's bounds ("" if nothing; "lb > ub" makes every QP infeasible).
 
-    Groups mostly share a few read-only bound arrays: their verdict is kept by identity.
+    Groups mostly share a few bound arrays that own their data and are read-only (the MPC's, never
+    made writable again): their verdict is kept by identity.
     """
     key = (id(lb), id(ub), n, tolerance)
     known = _BOUNDS_SEEN.get(key)
@@ -223,7 +246,7 @@ def _bounds_problem(lb: FloatArray, ub: FloatArray, n: int, tolerance: float) ->
         problem = "lb and ub must not be NaN"
     else:
         problem = "lb > ub" if bool((lb > ub + tolerance).any()) else ""
-    if not (lb.flags.writeable or ub.flags.writeable):  # arrays that cannot change: the verdict holds
+    if all(a.flags.owndata and not a.flags.writeable for a in (lb, ub)):
         if len(_BOUNDS_SEEN) > 256:
             _BOUNDS_SEEN.clear()
         _BOUNDS_SEEN[key] = (lb, ub, problem)
@@ -233,8 +256,18 @@ def _bounds_problem(lb: FloatArray, ub: FloatArray, n: int, tolerance: float) ->
 _BOUNDS_SEEN: dict[tuple[int, int, int, float], tuple[FloatArray, FloatArray, str]] = {}
 
 
+def _valid_rows(Q: FloatArray, H: FloatArray) -> NDArray[np.bool_]:
+    """Rows whose ``q`` is finite and ``h`` has no NaN (``h`` may be infinite). Row sums find the candidates
+    (a NaN anywhere makes a sum NaN); a sum that overflowed or met ``inf - inf`` is looked at in full."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        valid: NDArray[np.bool_] = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
+    for r in np.flatnonzero(~valid).tolist():
+        valid[r] = bool(np.isfinite(Q[r]).all()) and not bool(np.isnan(H[r]).any())
+    return valid
+
+
 def _vector_problem(q: FloatArray, h: FloatArray) -> str:
-    return "P and q must be finite" if not np.isfinite(q).all() else "G must be finite and h not NaN"
+    return "q must be finite" if not np.isfinite(q).all() else "h must not be NaN"
 
 
 def structure(key: Hashable, P: FloatArray, G: FloatArray) -> QPStructure:

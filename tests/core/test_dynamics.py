@@ -7,6 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cavlc.core.dynamics import (
+    advance,
     expand_inputs,
     jerk_matrix,
     prediction_matrices,
@@ -59,3 +60,21 @@ def test_jerk_matrix_is_eq_12_2_and_generalises() -> None:
     for Nc in (1, 2, 3, 7):
         u = rng.normal(size=Nc)
         assert np.isclose(u @ jerk_matrix(Nc) @ u, np.sum(np.diff(u) ** 2))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    states=st.lists(
+        st.tuples(st.floats(-1e3, 1e3), st.floats(0.0, 50.0), st.floats(-6.0, 6.0)), min_size=1, max_size=8
+    ),
+    tau=st.floats(0.01, 1.0),
+)
+def test_advance_is_one_step_of_eq_4_for_every_vehicle(states: list[tuple[float, float, float]], tau: float) -> None:
+    x, v, u = (np.array(c) for c in zip(*states, strict=True))
+    A, B = transition_matrices(tau)
+    x1, v1 = advance(x, v, u, tau)
+    expected = np.stack([x, v], axis=1) @ A.T + u[:, None] * B
+    np.testing.assert_allclose(np.stack([x1, v1], axis=1), expected, rtol=1e-12, atol=1e-9)
+    for i in range(len(x)):  # elementwise: a vehicle moves the same whatever else is moved with it
+        xi, vi = advance(x[i : i + 1], v[i : i + 1], u[i : i + 1], tau)
+        assert (xi[0], vi[0]) == (x1[i], v1[i])
