@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from cavlc.core.arrays import FloatArray, IntArray, rowdot
 from cavlc.core.config import CooperationProfile
 from cavlc.core.mpc import ChdvMpc, Problems
-from cavlc.core.qp import QPBackend, QPStatus, solve_group
+from cavlc.core.qp import GroupSolution, QPBackend, QPStatus, solve_group
 
 #: A level's failures worth telling: (level, status, message) of QPs that failed other than as infeasible.
 Note = tuple[int, QPStatus, str]
@@ -115,18 +115,20 @@ def solve_ladder(
         if pending.size == 0:
             break
         rows_now = pending
-        X, solved, status, failed, it, sec = _solve_level(mpc, backend, pb, rows_now, lv, profiles, effort)
+        U_now, slack_now, sol = _solve_level(mpc, backend, pb, rows_now, lv, profiles, effort)
+        solved = sol.solved
         done = pending[solved]
         solved_n[done] += 1
         level[done] = lv
-        U[done] = X[solved, :Nc]
-        slack0[done] = X[solved, Nc]
-        last_status[rows_now] = status
-        its[rows_now] += it
-        secs[rows_now] += sec
+        U[done] = U_now[solved]
+        slack0[done] = slack_now[solved]
+        last_status[rows_now] = sol.status
+        if effort:
+            its[rows_now] += sol.iterations
+            secs[rows_now] += sol.seconds
         pending = pending[~solved]
         failed_n[pending] += 1
-        for r_local, (st, message) in failed.items():
+        for r_local, (st, message) in sol.notes.items():
             notes.setdefault(int(rows_now[r_local]), []).append((lv, st, message))
     if pending.size and fallback:
         U[pending] = fallback_inputs(mpc, pb, pending)[:, None]
@@ -141,33 +143,33 @@ def solve_ladder(
 
 
 def _solve_level(
-    mpc: ChdvMpc,
-    backend: QPBackend,
-    pb: Problems,
-    rows: IntArray,
-    level: int,
-    profiles: Sequence[CooperationProfile],
-    effort: bool,
-) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.object_], dict[int, tuple[QPStatus, str]], IntArray, FloatArray]:
-    """The QPs of ``pb``'s ``rows`` at ``level``: ``z = [U; delta; sigma]`` per row (zero-padded), which are
-    solved, each one's status, the failures worth telling (by position in ``rows``), and the effort."""
-    n_max = mpc.Nc + mpc.Np + (mpc.Np if level >= 2 else 0)
-    X = np.full((len(rows), n_max), np.nan)
-    solved = np.zeros(len(rows), dtype=bool)
-    status = np.full(len(rows), QPStatus.ERROR, dtype=object)
-    its, secs = np.zeros(len(rows), dtype=np.int64), np.zeros(len(rows))
-    failed: dict[int, tuple[QPStatus, str]] = {}
-    for sel, group in mpc.cast(pb, rows, level, profiles):
-        sol = solve_group(backend, group, effort=effort)
-        n = group.structure.n
-        good = sel[sol.solved]
-        X[good, :n] = sol.x[sol.solved]
-        X[good, n:] = 0.0  # [U; delta (nv); sigma (npos)]; npos > 0 only at level 2, where nv = Np
-        solved[good] = True
-        status[sel] = sol.status
-        its[sel], secs[sel] = sol.iterations, sol.seconds
-        failed.update({int(sel[r]): note for r, note in sol.notes.items()})
-    return X, solved, status, failed, its, secs
+    mpc: ChdvMpc, backend: QPBackend, pb: Problems, rows: IntArray, level: int,
+    profiles: Sequence[CooperationProfile], effort: bool,
+) -> tuple[FloatArray, FloatArray, GroupSolution]:  # fmt: skip
+    """The QPs of ``pb``'s ``rows`` at ``level``: their inputs ``U``, first velocity slacks (both NaN where not
+    solved) and the checked solution (its rows in ``rows``' order; ``x`` zero-padded to the widest group)."""
+    Nc = mpc.Nc
+    groups = [(sel, solve_group(backend, group, effort=effort)) for sel, group in mpc.cast(pb, rows, level, profiles)]
+    sol = groups[0][1] if len(groups) == 1 else _merged(len(rows), groups)
+    n = sol.x.shape[1]
+    slack0 = sol.x[:, Nc] if n > Nc else np.where(sol.solved, 0.0, np.nan)
+    return sol.x[:, :Nc], slack0, sol
+
+
+def _merged(k: int, groups: list[tuple[IntArray, GroupSolution]]) -> GroupSolution:
+    """The solutions of several groups as one, rows back in order (``x`` NaN-padded; slacks of a narrower
+    structure are 0 where solved)."""
+    n = max(s.x.shape[1] for _, s in groups)
+    out = GroupSolution(np.full((k, n), np.nan), np.zeros(k, dtype=bool), np.full(k, QPStatus.ERROR, dtype=object),
+                        {}, np.zeros(k, dtype=np.int64), np.zeros(k))  # fmt: skip
+    for sel, s in groups:
+        width = s.x.shape[1]
+        out.x[sel, :width] = s.x
+        out.x[sel[s.solved], width:] = 0.0  # [U; delta (nv); sigma (npos)]: a slack a structure lacks is 0
+        out.solved[sel], out.status[sel] = s.solved, s.status
+        out.iterations[sel], out.seconds[sel] = s.iterations, s.seconds
+        out.notes.update({int(sel[r]): note for r, note in s.notes.items()})
+    return out
 
 
 def fallback_inputs(mpc: ChdvMpc, pb: Problems, rows: IntArray) -> FloatArray:
@@ -182,17 +184,7 @@ def fallback_inputs(mpc: ChdvMpc, pb: Problems, rows: IntArray) -> FloatArray:
     free = rowdot(mpc.MxX, x0)
     best_key: list[tuple[float, float]] | None = None
     best_u = np.zeros(len(rows))
-    sub = Problems(
-        pb.role,
-        pb.side,
-        pb.runs[rows],
-        pb.profile[rows],
-        x0,
-        {r: b[rows] for r, b in pb.bounds.items()},
-        pb.x_track[rows],
-        pb.v_track[rows],
-        None,
-    )
+    sub = pb.take(rows)
     for u in (mpc.d_max, 0.0, mpc.a_max):
         x = free + rowdot(mpc.Sx, np.full((len(rows), mpc.Nc), u))
         clear = mpc.clearance(sub, x)

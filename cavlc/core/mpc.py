@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -111,7 +111,9 @@ class StructureKey:
 class Problems:
     """One role's MPC data at one step for ``k`` runs, before the cast to QPs (batched over runs).
 
-    Every ``bounds`` array is ``(k, Np)``, over the predicted steps ``k = 1..Np``.
+    Every ``bounds`` array is ``(k, Np)``, over the predicted steps ``k = 1..Np``. ``q_u`` and ``h``
+    are the QP vectors every relaxation level shares (:meth:`ChdvMpc.vectors`): the input part of
+    ``q``, and ``h = sign (bounds - M x0)`` over the rows of ``G``.
     """
 
     role: str
@@ -123,10 +125,19 @@ class Problems:
     x_track: FloatArray  # [m]
     v_track: FloatArray  # [m/s]
     u_prev: FloatArray | None  # the input applied last step [m/s^2], with the jerk term; else None
+    q_u: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))  # (k, Nc)
+    h: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))  # (k, rows of G)
 
     @property
     def rows(self) -> tuple[Rows, ...]:
         return tuple(self.bounds)
+
+    def take(self, rows: IntArray) -> Problems:
+        """The problems of the runs at positions ``rows``."""
+        bounds = {family: b[rows] for family, b in self.bounds.items()}
+        u_prev = None if self.u_prev is None else self.u_prev[rows]
+        return Problems(self.role, self.side, self.runs[rows], self.profile[rows], self.x0[rows], bounds,
+                        self.x_track[rows], self.v_track[rows], u_prev, self.q_u[rows], self.h[rows])  # fmt: skip
 
 
 class ChdvMpc:
@@ -161,7 +172,8 @@ class ChdvMpc:
         self.reachable_rows = c.reachable_velocity_rows
         self.jerk_from_previous = c.jerk_from_applied_input and self.w_jerk > 0.0
         self.k_t = horizon_times(self.tau, self.Np)
-        self._structures: dict[StructureKey, tuple[QPStructure, FloatArray, FloatArray]] = {}
+        self._structures: dict[StructureKey, QPStructure] = {}
+        self._free: dict[tuple[int, tuple[Rows, ...]], tuple[FloatArray, FloatArray]] = {}
         self._bounds: dict[tuple[StructureKey, float, float, bool], tuple[FloatArray, FloatArray]] = {}
 
     # ---- predictions ---------------------------------------------------------------------------
@@ -231,7 +243,7 @@ class ChdvMpc:
             Rows.SAME_LANE: mid - side * 0.5 * (2.0 * self.radius + self.margin),
             Rows.SECONDARY: self.secondary_collision_rows(side, far0),
         }
-        return Problems(role, side, runs, profile, x0, bounds, xr, vr, u_prev if self.jerk_from_previous else None)
+        return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
 
     def secondary_collision_rows(self, side: int, far0: FloatArray) -> FloatArray:
         r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows ``e_k`` (``(k, Np)``).
@@ -273,7 +285,20 @@ class ChdvMpc:
         gap = required_gap_m(self.l2, self.radius, self.margin)
         xr, vr = self._tracking(side, x0, nx - side * (gap + self.extra), nv)
         bounds = {Rows.POSITION: nx - side * gap, Rows.VELOCITY: self._reachable(side, x0, nv, *input_range)}
-        return Problems(role, side, runs, profile, x0, bounds, xr, vr, u_prev if self.jerk_from_previous else None)
+        return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
+
+    def _u_prev(self, u_prev: FloatArray) -> FloatArray | None:
+        return u_prev if self.jerk_from_previous else None
+
+    def vectors(self, pb: Problems) -> Problems:
+        """``pb`` with its QP vectors: ``q_u = W0 x0 - Wx x^r - Wv v^r`` (``- 2 w_jerk u_prev`` on the first
+        input) and ``h = sign (bounds - M x0)``, the same at every relaxation level."""
+        q_u = rowdot(self.W0, pb.x0) - rowdot(self.Wx, pb.x_track) - rowdot(self.Wv, pb.v_track)
+        if pb.u_prev is not None:
+            q_u[:, 0] -= 2.0 * self.w_jerk * pb.u_prev
+        M, sign = self.free_motion(pb.side, pb.rows)
+        pb.q_u, pb.h = q_u, sign * (np.concatenate(list(pb.bounds.values()), axis=1) - rowdot(M, pb.x0))
+        return pb
 
     # ---- margins -------------------------------------------------------------------------------
     def clearance(self, pb: Problems, x: FloatArray) -> FloatArray:
@@ -291,25 +316,33 @@ class ChdvMpc:
         return worst
 
     # ---- cast to QPs ---------------------------------------------------------------------------
-    def structure(self, key: StructureKey) -> tuple[QPStructure, FloatArray, FloatArray]:
-        """The QP structure of ``key``, and the rows' free motion ``M`` and ``sign``: ``h = sign (bounds - M x0)``."""
+    def free_motion(self, side: int, rows: tuple[Rows, ...]) -> tuple[FloatArray, FloatArray]:
+        """The rows' free motion ``M`` (``MxX`` for position rows, ``MxV`` for speed rows) and ``sign`` (the
+        family's sign times ``s``), in the order of ``G``'s blocks: ``h = sign (bounds - M x0)``."""
+        key = (side, rows)
+        cached = self._free.get(key)
+        if cached is None:
+            M = np.vstack([self.MxX if family.state == "x" else self.MxV for family in rows])
+            sign = np.concatenate([np.full(self.Np, float(family.sign * side)) for family in rows])
+            M.flags.writeable = sign.flags.writeable = False
+            cached = self._free[key] = (M, sign)
+        return cached
+
+    def structure(self, key: StructureKey) -> QPStructure:
+        """The QP structure of ``key``: ``G`` over ``z = [U; delta; sigma]``, block by constraint family, and ``P``."""
         cached = self._structures.get(key)
         if cached is not None:
             return cached
         Np, Nc, nv, npos = self.Np, self.Nc, key.velocity_slacks, key.position_slacks
         n = Nc + nv + npos
         G = np.zeros((len(key.rows) * Np, n))
-        M_blocks, signs = [], []
         for b, family in enumerate(key.rows):
-            sign = family.sign * key.side
             block = slice(b * Np, (b + 1) * Np)
-            G[block, :Nc] = sign * (self.Sx if family.state == "x" else self.Sv)
+            G[block, :Nc] = family.sign * key.side * (self.Sx if family.state == "x" else self.Sv)
             if family is Rows.VELOCITY and nv:
                 G[b * Np : b * Np + nv, Nc : Nc + nv] = -np.eye(nv)
             if family is Rows.POSITION and npos:
                 G[block, Nc + nv :] = -np.eye(npos)
-            M_blocks.append(self.MxX if family.state == "x" else self.MxV)
-            signs.append(np.full(Np, float(sign)))
         P = np.zeros((n, n))
         P[:Nc, :Nc] = self.Huu
         if key.jerk_from_previous:
@@ -318,9 +351,7 @@ class ChdvMpc:
             P[Nc : Nc + nv, Nc : Nc + nv] = 2.0 * key.velocity_slack_weight * np.eye(nv)
         if npos:
             P[Nc + nv :, Nc + nv :] = 2.0 * self.gap_slack_weight * np.eye(npos)
-        M, sign_all = np.vstack(M_blocks), np.concatenate(signs)
-        M.flags.writeable = sign_all.flags.writeable = False
-        cached = self._structures[key] = (structure(key, P, G), M, sign_all)
+        cached = self._structures[key] = structure(key, P, G)
         return cached
 
     def input_bounds(self, key: StructureKey, profile: CooperationProfile, clip: bool) -> tuple[FloatArray, FloatArray]:
@@ -347,26 +378,21 @@ class ChdvMpc:
         input range clipped to ``lb <= ub``.
         """
         Nc, Np = self.Nc, self.Np
-        x0 = pb.x0[rows]
-        q_u = rowdot(self.W0, x0) - rowdot(self.Wx, pb.x_track[rows]) - rowdot(self.Wv, pb.v_track[rows])
-        if pb.u_prev is not None:
-            q_u[:, 0] -= 2.0 * self.w_jerk * pb.u_prev[rows]
-        bounds = np.concatenate([b[rows] for b in pb.bounds.values()], axis=1)
+        q_u, h, code, owners = pb.q_u[rows], pb.h[rows], pb.profile[rows], pb.runs[rows]
         npos = Np if level >= 2 else 0
-        code = pb.profile[rows]
-        owners = pb.runs[rows]
-        H: FloatArray | None = None
+        if code.min() == code.max():  # one profile: one group (the usual case)
+            parts = [(np.arange(len(rows)), int(code[0]))]
+        else:
+            parts = [(np.flatnonzero(code == c), c) for c in np.unique(code).tolist()]
         out: list[tuple[IntArray, QPGroup]] = []
-        for c in np.unique(code).tolist():
-            sel = np.flatnonzero(code == c)
+        for sel, c in parts:
             prof = profiles[c]
             nv = Np if level >= 1 else (Nc if prof.velocity == "soft" else 0)
             key = StructureKey(pb.side, pb.rows, nv, npos, prof.slack_weight, pb.u_prev is not None)
-            st, M, sign = self.structure(key)
-            if H is None:  # the rows' free motion and signs are the same for every structure of this role
-                H = sign * (bounds - rowdot(M, x0))
+            st = self.structure(key)
             lb, ub = self.input_bounds(key, prof, clip=level >= 2)
+            one = len(parts) == 1
             q = np.zeros((len(sel), st.n))
-            q[:, :Nc] = q_u[sel]
-            out.append((sel, QPGroup(st, q, H[sel], lb, ub, owners[sel].tolist())))
+            q[:, :Nc] = q_u if one else q_u[sel]
+            out.append((sel, QPGroup(st, q, h if one else h[sel], lb, ub, (owners if one else owners[sel]).tolist())))
         return out

@@ -69,12 +69,16 @@ class QPStructure:
     """What every QP of a group shares: ``P`` (n, n) and ``G`` (m, n), read-only.
 
     Structures with equal ``key`` have equal matrices. A backend keeps its
-    set-ups per structure object (made once per key by the MPC).
+    set-ups per structure object (made once per key by the MPC). ``check``
+    is ``[G; -I; I]``: ``check z <= [h; -lb; ub]`` is every constraint of a
+    QP, what :func:`solve_group` checks a solution against.
     """
 
     key: Hashable
     P: FloatArray
     G: FloatArray
+    check: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    _bounds: dict[tuple[int, int], tuple[FloatArray, FloatArray, FloatArray]] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -83,6 +87,17 @@ class QPStructure:
     @property
     def m(self) -> int:
         return int(self.G.shape[0])
+
+    def lower_upper(self, lb: FloatArray, ub: FloatArray) -> FloatArray:
+        """``[-lb; ub]``, the right-hand side of ``check``'s bound rows (kept for read-only bounds)."""
+        key = (id(lb), id(ub))
+        got = self._bounds.get(key)
+        if got is not None and got[0] is lb and got[1] is ub:
+            return got[2]
+        both = np.concatenate([-lb, ub])
+        if all(a.flags.owndata and not a.flags.writeable for a in (lb, ub)) and len(self._bounds) < 64:
+            self._bounds[key] = (lb, ub, both)
+        return both
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,53 +175,64 @@ def solve_group(
     backend: QPBackend, group: QPGroup, tolerance: float = DEFAULT_TOLERANCE, effort: bool = False
 ) -> GroupSolution:
     """Solve ``group`` with ``backend`` and check every solution (the module docstring)."""
-    st, Q, H, lb, ub = group.structure, group.q, group.h, group.lb, group.ub
+    st, H = group.structure, group.h
     k = len(group.owners)
-    nothing = (np.full((k, st.n), np.nan), np.zeros(k, dtype=bool), np.full(k, QPStatus.ERROR, dtype=object))
-    out = GroupSolution(*nothing, {}, np.zeros(k, dtype=np.int64), np.zeros(k))
     problem = _group_problem(group, tolerance)
-    if problem == "lb > ub":  # every QP of the group is infeasible
-        out.status[:] = QPStatus.INFEASIBLE
     if problem:
-        out.notes.update({r: (QPStatus.ERROR, problem) for r in range(k)} if problem != "lb > ub" else {})
-        return out
-    valid = _valid_rows(Q, H)
-    out.notes.update({r: (QPStatus.ERROR, _vector_problem(Q[r], H[r])) for r in np.flatnonzero(~valid).tolist()})
-    todo = np.flatnonzero(valid).tolist()
+        return _refused(k, st.n, problem)
+    valid = _valid_rows(group.q, H)
+    todo = list(range(k)) if valid is None else np.flatnonzero(valid).tolist()
     att = _attempt(backend, group, todo, effort)
-    X = out.x
-    got = [i for i, x in enumerate(att.x) if x is not None]
-    if got:
-        X[[todo[i] for i in got]] = att.x if len(got) == len(todo) else [att.x[i] for i in got]
+    X = np.array(att.x) if len(todo) == k and all(x is not None for x in att.x) else _rows_of(att.x, todo, k, st.n)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN where x is not finite
+        bounds = np.concatenate([H, np.broadcast_to(st.lower_upper(group.lb, group.ub), (k, 2 * st.n))], axis=1)
+        worst = np.maximum.reduce(rowdot(st.check, X) - bounds, axis=1)
+        said = np.zeros(k, dtype=bool)
+        said[todo] = [s is QPStatus.SOLVED for s in att.status]
+        solved = said & (worst <= tolerance)
+    status = np.full(k, QPStatus.SOLVED, dtype=object)
+    out = GroupSolution(X, solved, status, {}, np.zeros(k, dtype=np.int64), np.zeros(k))
     if effort and att.iterations is not None and att.seconds is not None and todo:
         out.iterations[todo], out.seconds[todo] = att.iterations, att.seconds
-    finite = np.isfinite(np.add.reduce(X, axis=1))
-    with np.errstate(invalid="ignore"):
-        worst = np.maximum.reduce(rowdot(st.G, X) - H, axis=1) if st.m else np.zeros(k)
-        worst = np.maximum(np.maximum(worst, np.maximum.reduce(lb - X, axis=1)), np.maximum.reduce(X - ub, axis=1))
-        worst = np.maximum(worst, 0.0)
-    said = np.zeros(k, dtype=bool)
-    said[todo] = [s is QPStatus.SOLVED for s in att.status]
-    solved = out.solved
-    solved[:] = finite & (worst <= tolerance) & said
+    if solved.all():
+        return out
     X[~solved] = np.nan
-    out.status[solved] = QPStatus.SOLVED
-    position = dict(zip(todo, range(len(todo)), strict=True)) if not solved.all() else {}
+    position = dict(zip(todo, range(len(todo)), strict=True))
     for r in np.flatnonzero(~solved).tolist():
         i = position.get(r)
-        if i is None:  # never reached the backend: noted above
+        if i is None:  # its vectors are invalid: never sent
+            status[r], out.notes[r] = QPStatus.ERROR, (QPStatus.ERROR, _vector_problem(group.q[r], H[r]))
             continue
         s, msg = att.status[i], att.messages.get(i, "")
         if s is QPStatus.ERROR:
             pass  # the backend raised: its message says why
-        elif not finite[r]:
+        elif att.x[i] is None or not np.isfinite(att.x[i]).all():
             s, msg = (QPStatus.NUMERICAL if s is QPStatus.SOLVED else s), msg or "no finite x"
         elif s is QPStatus.SOLVED:
             s, msg = QPStatus.NUMERICAL, f"residual {float(worst[r]):.3g} above tolerance {tolerance:.3g}"
-        out.status[r] = s
+        status[r] = s
         if s is not QPStatus.INFEASIBLE:
             out.notes[r] = (s, msg)
     return out
+
+
+def _refused(k: int, n: int, problem: str) -> GroupSolution:
+    """Every QP of a group refused before any solve: infeasible (``lb > ub``) or an error (``problem``)."""
+    infeasible = problem == "lb > ub"
+    status = np.full(k, QPStatus.INFEASIBLE if infeasible else QPStatus.ERROR, dtype=object)
+    notes = {} if infeasible else {r: (QPStatus.ERROR, problem) for r in range(k)}
+    return GroupSolution(
+        np.full((k, n), np.nan), np.zeros(k, dtype=bool), status, notes, np.zeros(k, np.int64), np.zeros(k)
+    )
+
+
+def _rows_of(xs: list[Any], todo: list[int], k: int, n: int) -> FloatArray:
+    """The backend's ``x`` of the QPs ``todo`` as rows of a ``(k, n)`` array, NaN where there is none."""
+    X = np.full((k, n), np.nan)
+    got = [i for i, x in enumerate(xs) if x is not None]
+    if got:
+        X[[todo[i] for i in got]] = [xs[i] for i in got]
+    return X
 
 
 def _attempt(backend: QPBackend, group: QPGroup, todo: list[int], effort: bool) -> Attempts:
@@ -256,10 +282,14 @@ def _bounds_problem(lb: FloatArray, ub: FloatArray, n: int, tolerance: float) ->
 _BOUNDS_SEEN: dict[tuple[int, int, int, float], tuple[FloatArray, FloatArray, str]] = {}
 
 
-def _valid_rows(Q: FloatArray, H: FloatArray) -> NDArray[np.bool_]:
-    """Rows whose ``q`` is finite and ``h`` has no NaN (``h`` may be infinite). Row sums find the candidates
-    (a NaN anywhere makes a sum NaN); a sum that overflowed or met ``inf - inf`` is looked at in full."""
+def _valid_rows(Q: FloatArray, H: FloatArray) -> NDArray[np.bool_] | None:
+    """Which rows have a finite ``q`` and an ``h`` without NaN (``h`` may be infinite); ``None``: all of them.
+
+    Sums find the candidates (a NaN anywhere makes a sum NaN); a sum that overflowed or met ``inf - inf``
+    is looked at row by row, in full."""
     with np.errstate(over="ignore", invalid="ignore"):
+        if math.isfinite(float(np.add.reduce(Q, axis=None))) and not math.isnan(float(np.add.reduce(H, axis=None))):
+            return None
         valid: NDArray[np.bool_] = np.isfinite(np.add.reduce(Q, axis=1)) & ~np.isnan(np.add.reduce(H, axis=1))
     for r in np.flatnonzero(~valid).tolist():
         valid[r] = bool(np.isfinite(Q[r]).all()) and not bool(np.isnan(H[r]).any())
@@ -277,8 +307,10 @@ def structure(key: Hashable, P: FloatArray, G: FloatArray) -> QPStructure:
         raise ValueError(f"P must be (n, n) and G (m, n), got {P.shape} and {G.shape}")
     if not (np.isfinite(P).all() and np.isfinite(G).all()):
         raise ValueError("P and G must be finite")
-    P.flags.writeable = G.flags.writeable = False
-    return QPStructure(key, P, G)
+    check = np.vstack([G, -np.eye(n), np.eye(n)])
+    for a in (P, G, check):
+        a.flags.writeable = False
+    return QPStructure(key, P, G, check)
 
 
 # ---- backends ---------------------------------------------------------------------------------------------------
