@@ -103,6 +103,16 @@ def solve_ladder(
     input (level 3), else level -1 with NaN inputs."""
     Nc, Np = mpc.Nc, mpc.Np
     k = len(pb.runs)
+    if k and first <= last:  # the usual case first: every QP solves at the first level tried
+        U0, slack0_, sol = _solve_level(mpc, backend, pb, np.arange(k), first, profiles, effort)
+        if sol.solved.all():
+            x, v = mpc.predict(pb.x0, U0)
+            ones, zeros = np.ones(k, dtype=np.int64), np.zeros(k, dtype=np.int64)
+            return Solutions(U0, x, v, slack0_, np.full(k, first, dtype=np.int64), sol.status, ones, zeros,
+                             sol.iterations, sol.seconds, {})  # fmt: skip
+        first_try: tuple[FloatArray, FloatArray, GroupSolution] | None = (U0, slack0_, sol)
+    else:
+        first_try = None
     U = np.full((k, Nc), math.nan)
     slack0 = np.zeros(k)
     level = np.full(k, -1, dtype=np.int64)
@@ -115,7 +125,10 @@ def solve_ladder(
         if pending.size == 0:
             break
         rows_now = pending
-        U_now, slack_now, sol = _solve_level(mpc, backend, pb, rows_now, lv, profiles, effort)
+        if lv == first and first_try is not None:
+            U_now, slack_now, sol = first_try
+        else:
+            U_now, slack_now, sol = _solve_level(mpc, backend, pb, rows_now, lv, profiles, effort)
         solved = sol.solved
         done = pending[solved]
         solved_n[done] += 1

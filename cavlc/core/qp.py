@@ -104,7 +104,8 @@ class QPStructure:
 class QPGroup:
     """QPs of one structure: ``q`` (k, n) and ``h`` (k, m) per QP, bounds ``lb``, ``ub`` (n,) shared.
 
-    ``owners``: the run each QP belongs to (a backend keeps its state per owner and structure).
+    ``owners``: the run each QP belongs to, all different (a backend keeps its state per owner and
+    structure).
     """
 
     structure: QPStructure
@@ -184,36 +185,50 @@ def solve_group(
     todo = list(range(k)) if valid is None else np.flatnonzero(valid).tolist()
     att = _attempt(backend, group, todo, effort)
     X = np.array(att.x) if len(todo) == k and all(x is not None for x in att.x) else _rows_of(att.x, todo, k, st.n)
+    status = np.full(k, QPStatus.ERROR, dtype=object)
+    status[todo] = att.status
+    said = status == QPStatus.SOLVED
     with np.errstate(invalid="ignore", over="ignore"):  # NaN where x is not finite
-        bounds = np.concatenate([H, np.broadcast_to(st.lower_upper(group.lb, group.ub), (k, 2 * st.n))], axis=1)
-        worst = np.maximum.reduce(rowdot(st.check, X) - bounds, axis=1)
-        said = np.zeros(k, dtype=bool)
-        said[todo] = [s is QPStatus.SOLVED for s in att.status]
-        solved = said & (worst <= tolerance)
-    status = np.full(k, QPStatus.SOLVED, dtype=object)
+        worst = _worst(st, X, H, group.lb, group.ub, None if said.all() else np.flatnonzero(said))
+    solved = said & (worst <= tolerance)
     out = GroupSolution(X, solved, status, {}, np.zeros(k, dtype=np.int64), np.zeros(k))
     if effort and att.iterations is not None and att.seconds is not None and todo:
         out.iterations[todo], out.seconds[todo] = att.iterations, att.seconds
     if solved.all():
         return out
     X[~solved] = np.nan
+    if valid is not None:  # invalid vectors: never sent
+        for r in np.flatnonzero(~valid).tolist():
+            out.notes[r] = (QPStatus.ERROR, _vector_problem(group.q[r], H[r]))
     position = dict(zip(todo, range(len(todo)), strict=True))
-    for r in np.flatnonzero(~solved).tolist():
+    for r in np.flatnonzero(~solved & (status != QPStatus.INFEASIBLE)).tolist():
         i = position.get(r)
-        if i is None:  # its vectors are invalid: never sent
-            status[r], out.notes[r] = QPStatus.ERROR, (QPStatus.ERROR, _vector_problem(group.q[r], H[r]))
+        if i is None:  # noted above
             continue
-        s, msg = att.status[i], att.messages.get(i, "")
+        s = status[r]
+        msg = att.messages.get(i, "")
         if s is QPStatus.ERROR:
             pass  # the backend raised: its message says why
         elif att.x[i] is None or not np.isfinite(att.x[i]).all():
             s, msg = (QPStatus.NUMERICAL if s is QPStatus.SOLVED else s), msg or "no finite x"
         elif s is QPStatus.SOLVED:
             s, msg = QPStatus.NUMERICAL, f"residual {float(worst[r]):.3g} above tolerance {tolerance:.3g}"
-        status[r] = s
-        if s is not QPStatus.INFEASIBLE:
-            out.notes[r] = (s, msg)
+        status[r], out.notes[r] = s, (s, msg)
     return out
+
+
+def _worst(
+    st: QPStructure, X: FloatArray, H: FloatArray, lb: FloatArray, ub: FloatArray, rows: IntArray | None
+) -> FloatArray:
+    """Per row, the largest violation of ``G x <= h`` and ``lb <= x <= ub`` (NaN where ``x`` is not finite);
+    only ``rows`` are looked at (``None``: all; the others are NaN)."""
+    if rows is not None:
+        worst = np.full(len(X), np.nan)
+        if rows.size:
+            worst[rows] = _worst(st, X[rows], H[rows], lb, ub, None)
+        return worst
+    out: FloatArray = np.maximum.reduce(rowdot(st.G, X) - H, axis=1) if st.m else np.zeros(len(X))
+    return np.maximum(out, np.maximum.reduce(np.maximum(lb - X, X - ub), axis=1))
 
 
 def _refused(k: int, n: int, problem: str) -> GroupSolution:
@@ -253,6 +268,8 @@ def _group_problem(group: QPGroup, tolerance: float) -> str:
     st, k = group.structure, len(group.owners)
     if group.q.shape != (k, st.n) or group.h.shape != (k, st.m):
         return f"q must be ({k}, {st.n}) and h ({k}, {st.m}), got {group.q.shape} and {group.h.shape}"
+    if len(set(group.owners)) != k:  # a backend's state is per owner: one QP each
+        return "owners must differ within a group"
     return _bounds_problem(group.lb, group.ub, st.n, tolerance)
 
 
@@ -370,7 +387,11 @@ class NativePiqp:
     unknown name is rejected when the object is made (``ValueError``). Every
     vector is passed to ``update``, also right after ``setup`` (a PIQP solve
     depends on the calls before it, in its last bits: one call sequence for
-    every QP keeps runs comparable). Keyword arguments only (piqp 0.7).
+    every QP keeps runs comparable). ``setup`` takes keyword arguments,
+    ``update`` its positional order of piqp 0.7 (``P, c, A, b, G, h_l, h_u,
+    x_l, x_u``: a third cheaper to parse, per QP). Each solver's solution
+    ``result.x`` is a view of its memory, taken once and read after every
+    solve (the next solve of that solver overwrites it).
     """
 
     name = "piqp"
@@ -385,7 +406,7 @@ class NativePiqp:
             raise ValueError(f"unknown piqp settings {unknown}; expected names of piqp.DenseSolver().settings")
         self.timings = bool(self.options.get("compute_timings", False))
         self.stats = SolveStats()
-        self._solvers = _PerOwner()
+        self._solvers = _PerOwner()  # owner -> (solver, its result, the view of its x)
         self._fortran: dict[QPStructure, tuple[FloatArray, FloatArray]] = {}
         self._statuses = _piqp_statuses()
 
@@ -403,52 +424,54 @@ class NativePiqp:
         """How many set-up solvers are kept (for tests: none once every run is released)."""
         return self._solvers.held()
 
-    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
-        st = group.structure
+    def _setup(self, st: QPStructure, owner: int, q: FloatArray, h: FloatArray, lb: FloatArray, ub: FloatArray) -> Any:
         mats = self._fortran.get(st)
         if mats is None:
             mats = self._fortran[st] = (np.asfortranarray(st.P), np.asfortranarray(st.G))
-        P_f, G_f = mats
+        d = self.new_solver()
+        d.setup(P=mats[0], c=q, G=mats[1], h_u=h, x_l=lb, x_u=ub)
+        res = d.result
+        entry = (d, res, res.x)
+        self._solvers.add(st, owner, entry)
+        self.stats.setups += 1
+        return entry
+
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        st = group.structure
         per = self._solvers.of(st)
-        lb, ub, owners, statuses = group.lb, group.ub, group.owners, self._statuses
+        lb, ub, owners, statuses, timings = group.lb, group.ub, group.owners, self._statuses, self.timings
         q_rows, h_rows = list(group.q), list(group.h)  # row views
         xs: list[Any] = []
         status: list[QPStatus] = []
         messages: dict[int, str] = {}
-        its: list[int] | None = [] if effort else None
-        secs: list[float] | None = [] if effort else None
-        solve_s, setups = 0.0, 0
+        its: list[int] = []
+        secs: list[float] = []
+        solve_s = 0.0
         for i, r in enumerate(rows):
             owner, q, h = owners[r], q_rows[r], h_rows[r]
             t0 = time.perf_counter() if effort else 0.0
             try:
-                d = per.get(owner)
-                if d is None:
-                    d = self.new_solver()
-                    d.setup(P=P_f, c=q, G=G_f, h_u=h, x_l=lb, x_u=ub)
-                    self._solvers.add(st, owner, d)
-                    setups += 1
-                d.update(c=q, h_u=h, x_l=lb, x_u=ub)
+                entry = per.get(owner) or self._setup(st, owner, q, h, lb, ub)
+                d = entry[0]
+                d.update(None, q, None, None, None, None, h, lb, ub)
                 status.append(statuses.get(d.solve().value, QPStatus.ERROR))
-                res = d.result
-                xs.append(res.x)  # a view: read by solve_group before this owner's next solve
-                if self.timings:  # PIQP's own time, for benchmarks only
-                    solve_s += res.info.solve_time
-                if its is not None and secs is not None:
-                    its.append(int(res.info.iter))
+                xs.append(entry[2])  # read by solve_group before this owner's next solve (owners differ in a group)
+                if timings:  # PIQP's own time, for benchmarks only
+                    solve_s += entry[1].info.solve_time
+                if effort:
+                    its.append(int(entry[1].info.iter))
                     secs.append(time.perf_counter() - t0)
             except Exception as exc:  # a backend failure is a status
                 per.pop(owner, None)
                 xs.append(None)
                 status.append(QPStatus.ERROR)
                 messages[i] = f"{type(exc).__name__}: {exc}"
-                if its is not None and secs is not None:
+                if effort:
                     its.append(0)
                     secs.append(time.perf_counter() - t0)
         self.stats.qps += len(rows)
-        self.stats.setups += setups
         self.stats.solve_time_s += solve_s
-        return Attempts(xs, status, messages, its, secs)
+        return Attempts(xs, status, messages, its if effort else None, secs if effort else None)
 
 
 #: One QP of a group (its row): ``(x, status, iterations, message)``; raising is a failure of the backend.
