@@ -26,23 +26,59 @@ number of slacks, slack weight, which optional rows exist, whether the
 applied input enters the jerk term. Per step only the parameter values are
 set and ``problem.solve()`` is called.
 
-The benchmark reads only :class:`cavlc.core.mpc.ChdvProblem`'s fields (the
-problem data at one step) and the scenario's configuration from cavlc.
+The benchmark reads from cavlc only the problem data at one step, one row of
+the engine's batched :class:`cavlc.core.mpc.Problems` (:class:`NearRow`:
+initial state, the bounds of each constraint family, the tracked states, the
+applied input, and the row's cooperation profile), and the scenario's
+configuration.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
-from cavlc.core.config import Scenario
+from cavlc.core.config import CooperationProfile, Scenario
 from cavlc.core.dynamics import prediction_matrices
-from cavlc.core.mpc import ChdvProblem
+from cavlc.core.mpc import Problems, Rows
 
 FloatArray = Any
+
+
+@dataclass(frozen=True)
+class NearRow:
+    """One near CHDV's problem data at one step: row ``r`` of a batched :class:`Problems` (views, not copies).
+
+    ``bounds``: the constraint families present, each over the predicted steps ``k = 1..Np``
+    (``POSITION`` b_k, ``VELOCITY`` vb_k, and for near CHDVs ``SAME_LANE`` c_k and ``SECONDARY`` e_k).
+    """
+
+    role: str
+    side: int  # +1 behind its reference (FHDV1), -1 ahead (PHDV1)
+    profile: CooperationProfile
+    x0: FloatArray  # [x m, v m/s]
+    bounds: Mapping[Rows, FloatArray]
+    x_track: FloatArray  # [m]
+    v_track: FloatArray  # [m/s]
+    u_prev: float | None  # the input applied last step [m/s^2], when the jerk term includes it
+
+    @classmethod
+    def of(cls, pb: Problems, r: int, profiles: Sequence[CooperationProfile]) -> NearRow:
+        """Row ``r`` of ``pb``; ``profiles``: the batch's table that ``pb.profile`` indexes."""
+        return cls(
+            role=pb.role,
+            side=pb.side,
+            profile=profiles[int(pb.profile[r])],
+            x0=pb.x0[r],
+            bounds={family: b[r] for family, b in pb.bounds.items()},
+            x_track=pb.x_track[r],
+            v_track=pb.v_track[r],
+            u_prev=None if pb.u_prev is None else float(pb.u_prev[r]),
+        )
 
 
 @dataclass(frozen=True)
@@ -74,7 +110,7 @@ class CvxpyNearMpc:
         self.compile_s = 0.0  # wall time of the first solve of each structure (cvxpy's compile + solve)
         self.last_solver = ""  # the solver cvxpy chose (its default, when none is named)
 
-    def structure(self, pb: ChdvProblem, level: int) -> Structure:
+    def structure(self, pb: NearRow, level: int) -> Structure:
         """The structure of ``pb`` at relaxation ``level`` (docs/model.md 3.4, 3.8)."""
         soft = self.Nc if pb.profile.velocity == "soft" else 0  # level 0: as the profile has it
         return Structure(
@@ -82,9 +118,9 @@ class CvxpyNearMpc:
             nv=self.Np if level >= 1 else soft,
             npos=self.Np if level >= 2 else 0,
             slack_weight=pb.profile.slack_weight,
-            lane=pb.lane_bound_m is not None,
-            secondary=pb.secondary_bound_m is not None,
-            applied=pb.u_prev_mps2 is not None and self.w_jerk > 0.0,
+            lane=Rows.SAME_LANE in pb.bounds,
+            secondary=Rows.SECONDARY in pb.bounds,
+            applied=pb.u_prev is not None and self.w_jerk > 0.0,
         )
 
     def _build(self, st: Structure) -> tuple[cp.Problem, dict[str, cp.Parameter], list[cp.Variable]]:
@@ -140,7 +176,7 @@ class CvxpyNearMpc:
             raise RuntimeError(f"the cvxpy problem of {st} is not DPP: every solve would recompile")
         return problem, par, variables
 
-    def solve(self, pb: ChdvProblem, level: int) -> FloatArray | None:
+    def solve(self, pb: NearRow, level: int) -> FloatArray | None:
         """Set the parameters from ``pb`` and solve; ``[U; delta; sigma]`` or ``None`` if not solved."""
         import time
 
@@ -151,19 +187,20 @@ class CvxpyNearMpc:
             entry = self._problems[st] = self._build(st)
         problem, par, variables = entry
         par["x0"].value = pb.x0
-        par["b"].value = pb.pos_bound_m
-        par["vb"].value = pb.vel_bound_mps
-        par["xr"].value = pb.x_track_m
-        par["vr"].value = pb.v_track_mps
-        # level 2 clips the input range so that lo <= hi (docs/model.md 3.8)
-        par["lo"].value = np.minimum(pb.u_lo_mps2, pb.u_hi_mps2) if level >= 2 else pb.u_lo_mps2
-        par["hi"].value = pb.u_hi_mps2
+        par["b"].value = pb.bounds[Rows.POSITION]
+        par["vb"].value = pb.bounds[Rows.VELOCITY]
+        par["xr"].value = pb.x_track
+        par["vr"].value = pb.v_track
+        # the cooperation profile's input range (eq. 11); level 2 clips it so that lo <= hi (docs/model.md 3.8)
+        lo, hi = pb.profile.d_max_mps2, pb.profile.a_max_mps2
+        par["lo"].value = np.full(self.Nc, min(lo, hi) if level >= 2 else lo)
+        par["hi"].value = np.full(self.Nc, hi)
         if st.lane:
-            par["c"].value = pb.lane_bound_m
+            par["c"].value = pb.bounds[Rows.SAME_LANE]
         if st.secondary:
-            par["e"].value = pb.secondary_bound_m
+            par["e"].value = pb.bounds[Rows.SECONDARY]
         if st.applied:
-            par["u_prev"].value = pb.u_prev_mps2
+            par["u_prev"].value = pb.u_prev
         t0 = time.perf_counter()
         try:
             problem.solve(**self.solve_options)

@@ -2,46 +2,66 @@
 
 Plain script (no timing assertion anywhere in the tests)::
 
-    python benchmarks/run.py [--quick] [--json PATH] [--only NAMES]
+    python benchmarks/run.py [--smoke | --quick] [--json PATH] [--only NAMES] [--baseline DIR]
 
 Each figure is a function; every ratio's baseline is measured in the same
-run, on the same machine:
+run, on the same machine. The closed loop is one engine, batched over runs
+(:func:`cavlc.core.loop.run_batch`, up to ``DEFAULT_WIDTH`` runs of a batch
+stepped together; a single run is a batch of one), and its QPs reach a
+backend in groups of one structure (:class:`cavlc.core.qp.QPGroup`, checked
+by :func:`cavlc.core.qp.solve_group`).
 
 - :func:`overhead_ratio`: closed-loop runs (``bilane`` and samples of the
-  quick fig7 sweep) on the native PIQP path: wall time per QP divided by
-  PIQP's own time per QP (``info.solve_time``, reported with
-  ``compute_timings``). ``overhead_ratio`` runs them as sweeps do, in
-  lockstep (:func:`cavlc.core.lockstep.run_lockstep`); with ``--quick`` that
-  is one batch of 64 and ``bilane`` alone, so the full run's figure is the
-  one to quote. ``overhead_ratio_single_run``: one run after the other
-  through ``run_scenario`` (``cavlc run``), through a recorder passed as
-  ``solver=``, also against ``info.run_time`` and the Python wall time of
-  :meth:`NativePiqp.solve`. Target <= 1.5 (reported, not asserted).
-- :func:`overhead_floor`: the QPs of those runs replayed through bare PIQP
-  calls (``overhead_floor_ratio``: what any Python caller solving one QP at a
-  time pays) and through :meth:`NativePiqp.solve` (``overhead_wrapper_ratio``);
-  :func:`overhead_lockstep_floor`: the lockstep engine's own PIQP calls
-  (its per-run solvers' set-ups, updates and solves) replayed the same way
-  (``overhead_lockstep_floor_ratio``).
-- :func:`solvers`: the QPs of those runs, collected once, solved by the
-  native PIQP path and every installed qpsolvers backend: median time per
-  solve, and the largest deviation of ``x`` from a reference (native PIQP,
-  tight tolerances, polished on its active set: PIQP alone was off by up to
-  ~1e-3 on these QPs). A backend is marked when it is accurate (deviation
-  < 1e-6, every QP the reference solved solved) and fast (median no slower
-  than the native PIQP path, the default). ``--quick``: every 4th QP; a
-  backend over 5x slower than the default on the first 50 runs on every 4th.
+  quick fig7 sweep) on the native PIQP path, PIQP's own timings on
+  (``compute_timings``): ``overhead_ratio`` = wall time of
+  ``run_batch(cases, events=False)`` (as sweeps run) over PIQP's own
+  ``info.solve_time`` of the same solves (best of 3 passes; with
+  ``--quick`` that is one batch of 64 runs and ``bilane`` alone, so the
+  full run's figure is the one to quote). ``overhead_ratio_single_run``: the
+  same runs one by one through ``run_scenario`` (what ``cavlc run`` pays per
+  QP). Target <= 1.5 (reported, not asserted). Beside it, two floors:
+  :func:`overhead_engine_floor` (``overhead_engine_floor_ratio``: the
+  engine's own PIQP calls, its per-run solvers' set-ups, updates and solves
+  in its order, replayed through bare ``piqp`` calls: what that call pattern
+  costs before cavlc does anything) and :func:`overhead_boundary`
+  (``overhead_boundary_ratio``: the QP groups as the engine made them,
+  replayed in order through ``solve_group`` and a fresh ``NativePiqp``: the
+  solver boundary, its checks and the backend's loop, over PIQP). The
+  engine's own array work (problems, casts, planner, bookkeeping) is
+  ``overhead_ratio`` less ``overhead_boundary_ratio``.
+- :func:`solvers`: the same QP groups replayed, in order and with the same
+  owners (runs released where the engine released them), through every
+  backend: ``NativePiqp`` (the default), ``NativePiqp`` at the reference
+  settings, ``NativeDaqp``, and ``Qpsolvers(name)`` for every installed
+  qpsolvers backend. Time per QP = a backend's total time over its QPs
+  (also the median of the groups' times per QP); the largest deviation of
+  ``x`` per QP from a reference (native PIQP, tight tolerances, polished on
+  its active set: PIQP alone was off by up to ~1e-3 on these QPs) and the
+  QPs ``missed`` (solved by the reference, not by the backend). A backend is
+  marked when it is accurate (deviation < ``ACCURATE``, nothing missed) and
+  fast (no slower than the default). ``--quick``: every 4th group; a backend
+  over 5x slower than the default on the first 50 QPs on every 4th of those.
 - :func:`cvxpy_speedup`: the near-CHDV QP written in cvxpy with Parameters
-  (``benchmarks/cvxpy_near.py``) against cavlc's ``to_qp`` + native PIQP on
-  the same closed-loop problems, steady state after cvxpy's compile; its
-  solution checked against cavlc's. Target >= 20.
+  (``benchmarks/cvxpy_near.py``, one row of the engine's batched problems at
+  a time) against cavlc's engine path on the same closed-loop problems
+  (``ChdvMpc.cast`` + ``solve_group`` on native PIQP, the groups as the
+  engine made them; also one QP at a time, a group of one per QP), per QP,
+  steady state after cvxpy's compile; its solution checked against cavlc's.
+  Target >= 20.
 - :func:`startup`: ``cavlc --help`` and ``cavlc validate scenarios/single.yaml``
   against ``python -c pass`` (medians of 5).
 - :func:`throughput`: lane changes per second per core on the quick fig7
-  sweep in process, and ``worker_scaling_2`` = time(1 worker) / time(2 workers)
-  on the same sweep (``run_sweep`` into temporary directories; alternated,
-  best of 2, each 2-worker sweep starting its workers from scratch;
-  ``--quick``: 5 samples per cell instead of 10). Target >= 1.8.
+  sweep in process, ``worker_scaling_2`` = time(1 worker) / time(2 workers)
+  on the same sweep, and ``throughput_daqp_over_piqp`` = time(piqp) /
+  time(daqp) of the same sweep on 1 worker with ``solver.backend: daqp``
+  (``run_sweep`` into temporary directories; alternated, best of 2, each
+  2-worker sweep starting its workers from scratch; ``--quick``: 5 samples
+  per cell instead of 10). Target >= 1.8. With ``--baseline DIR`` (a
+  checkout of another commit, e.g. a git worktree), also that checkout's own
+  ``python -m cavlc sweep SWEEP.yaml -j 1`` (and ``-j 2``) against this
+  checkout's same command, alternated, wall times from outside the process:
+  ``throughput_baseline_ratio_1_worker`` / ``_2_workers`` = time(baseline)
+  / time(this) (>= 1: this checkout is no slower).
 - :func:`dask_scaling`: the same sweep through a Dask ``LocalCluster`` of 2
   worker processes (``dask_scaling_2``; the cluster's start-up apart).
 - :func:`memory`: peak RSS of a 10x larger sweep against a smaller one, each
@@ -50,10 +70,16 @@ run, on the same machine:
   ratios to ``Np = 10``) and time per lane change against the number of
   lane changes in a sequence (1, 2, 4, 6; ratios to 1).
 - :func:`recording_ratio`: ``benchmarks/recording.py``'s runs, worst ratio.
-- :func:`fig7_full_seconds`: the full fig7 sweep, with the default solver and
-  with the fastest accurate backend (daqp); with ``--quick`` extrapolated
-  from every k-th sample of its plan run in process (and divided by
-  ``worker_scaling_2`` for the default 2 workers).
+- :func:`fig7_full_seconds`: the full fig7 sweep, batched, with the default
+  solver and with the fastest accurate backend (daqp:
+  ``fig7_full_seconds_daqp``, how far that backend takes the full Figure 7
+  sweep); with ``--quick`` extrapolated from every k-th sample of its plan
+  run in process (and divided by ``worker_scaling_2`` for the default 2
+  workers).
+
+``--smoke``: every section on a tiny workload (about 20 s here, 2 cores), for
+``tests/test_benchmarks.py``: the figures are there and consistent, their
+values say little. ``--quick``: fewer runs and repeats, still representative.
 
 ``--json PATH`` writes every figure by name (flat ``{name: number}`` under
 ``"figures"``, the details under ``"details"``, with each section's wall
@@ -65,33 +91,48 @@ to bytecode (:func:`compile_bytecode`), as a usual machine's first import does.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import functools
 import importlib.util
 import json
 import math
 import os
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from cavlc.core.config import LaneChange, Scenario, SolverConfig
-from cavlc.core.lockstep import DEFAULT_WIDTH, SolveStats, run_lockstep
-from cavlc.core.loop import run_scenario
-from cavlc.core.mpc import ChdvMpc, ChdvProblem
-from cavlc.core.qp import QP, FloatArray, NativePiqp, QPResult, constraint_residual, solve_with_qpsolvers
+from cavlc.core.arrays import FloatArray, IntArray
+from cavlc.core.config import CooperationProfile, LaneChange, Scenario, SolverConfig
+from cavlc.core.loop import DEFAULT_WIDTH, batch_key, run_batch, run_scenario
+from cavlc.core.mpc import ChdvMpc, Problems
+from cavlc.core.qp import (
+    Attempts,
+    NativeDaqp,
+    NativePiqp,
+    QPBackend,
+    QPGroup,
+    Qpsolvers,
+    SolveStats,
+    make_backend,
+    max_violation,
+    solve_group,
+)
 from cavlc.experiments.executors import run_sweep
 from cavlc.experiments.plan import SweepPlan, plan_sweep, sample_scenario, with_reduced_grid
 from cavlc.experiments.report import quick as quick_grid
-from cavlc.experiments.worker import run_batch
+from cavlc.experiments.worker import run_batch as run_sample_batch
 from cavlc.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -109,7 +150,7 @@ REFERENCE_OPTIONS: dict[str, Any] = {
 }
 #: Largest deviation of x from the reference still called accurate.
 ACCURATE = 1e-6
-#: A backend over 5x slower than the default path (on the first QPs) is timed on every k-th QP only.
+#: A backend over 5x slower than the default path (on the first QPs) is timed on every k-th QP group only.
 SLOW_STRIDE = 4
 #: Largest deviation of cvxpy's x (tight PIQP settings) from the exact optimum of cavlc's QP for the two to
 #: count as the same problem [m/s^2, m/s]: PIQP's own precision at those settings is ~3e-5 on these QPs
@@ -119,49 +160,45 @@ CVXPY_AGREEMENT = 1e-4
 Figures = dict[str, float]
 
 
-class TimedPiqp:
-    """The native PIQP path with PIQP's own timings summed (``compute_timings``), for ``solver=``."""
+@dataclass(frozen=True)
+class Size:
+    """How much of each benchmark a mode runs (:data:`SIZES`)."""
 
-    def __init__(self, options: dict[str, Any]) -> None:
-        self.native = NativePiqp({**options, "compute_timings": True})
-        self.count = 0
-        self.wall_s = 0.0  # QPResult.solve_time_s: NativePiqp.solve's own wall time
-        self.piqp_solve_s = 0.0  # info.solve_time
-        self.piqp_run_s = 0.0  # info.run_time (set-up or update + solve)
-
-    def solve(self, qp: QP) -> QPResult:
-        result = self.native.solve(qp)
-        self.count += 1
-        self.wall_s += result.solve_time_s
-        current = getattr(self.native, "_current", None)  # the DenseSolver that ran (no public accessor)
-        # solve_time_s == 0: refused before PIQP ran (bad shapes, lb > ub); _current is then the previous solver
-        if current is not None and result.iterations is not None and result.solve_time_s > 0.0:
-            self.piqp_solve_s += float(current.result.info.solve_time)
-            self.piqp_run_s += float(current.result.info.run_time)
-        return result
-
-
-class Collecting:
-    """Solves with the scenario's own solver and keeps a copy of every QP it is given."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.qps: list[QP] = []
-
-    def solve(self, qp: QP) -> QPResult:
-        def cp(a: Any) -> Any:
-            return None if a is None else np.array(a, dtype=np.float64, copy=True)
-
-        self.qps.append(QP(cp(qp.P), cp(qp.q), cp(qp.G), cp(qp.h), cp(qp.lb), cp(qp.ub), qp.structure_key))
-        result: QPResult = self.inner.solve(qp)
-        return result
+    name: str
+    case_stride: int  # closed_loop_cases: every k-th sample of the quick fig7 sweep (640 samples)
+    solver_stride: int  # solvers: every k-th QP group of those runs
+    cvxpy_stride: int  # cvxpy: every k-th sample of the quick fig7 sweep
+    cvxpy_keep: int  # cvxpy: about this many near-CHDV QPs, evenly spread over the sequence
+    startup_repeats: int
+    throughput_samples: int  # samples per cell of the quick fig7 grid (10: as it has them)
+    throughput_means: int  # the first so many speed means of the quick fig7 grid (4: all of them)
+    throughput_rounds: int  # alternated rounds, the best kept
+    dask_runs: int
+    memory_samples: tuple[int, int]  # samples per cell, small and large sweep
+    memory_values: int  # values per grid axis
+    memory_workers: int
+    memory_max_time_s: float | None  # None: the scenario's own
+    scaling_first: str  # the shipped scenario the horizon runs start with (bilane; smoke: single)
+    scaling_samples: int  # fig7 samples beside it
+    scaling_rounds: int
+    scaling_seeds: int
+    recording_repeats: int
+    recording_runs: int  # of benchmarks/recording.py's four (single, bilane, six, dense)
+    fig7_stride: int | None  # every k-th sample in process, extrapolated; None: the full sweep measured
+    baseline_rounds: int  # --baseline: A B A B rounds per worker count
 
 
-def closed_loop_cases(quick: bool) -> list[Scenario]:
-    """``bilane`` plus every k-th sample of the quick fig7 sweep (all of them without ``--quick``)."""
+SIZES = {
+    "smoke": Size("smoke", 160, 8, 320, 40, 2, 1, 2, 1, 1, (1, 10), 3, 1, 0.2, "single", 0, 1, 1, 1, 1, 240, 1),
+    "quick": Size("quick", 10, 4, 40, 600, 5, 5, 4, 2, 2, (2, 20), 5, 2, 0.2, "bilane", 3, 1, 2, 3, 4, 48, 2),
+    "full": Size("full", 1, 1, 10, 6000, 5, 10, 4, 2, 2, (10, 100), 5, 2, None, "bilane", 12, 3, 6, 15, 4, None, 2),
+}
+
+
+def closed_loop_cases(size: Size) -> list[Scenario]:
+    """``bilane`` plus every k-th sample of the quick fig7 sweep (all of them in full mode)."""
     plan = plan_sweep(quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml")))
-    stride = 10 if quick else 1
-    samples = [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, stride)]
+    samples = [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, size.case_stride)]
     return [load_scenario(SCENARIOS / "bilane.yaml"), *samples]
 
 
@@ -172,70 +209,194 @@ def with_piqp_timings(s: Scenario) -> Scenario:
     return dataclasses.replace(s, solver=SolverConfig(s.solver.backend, tuple(sorted(options.items()))))
 
 
-def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[QP]]:
-    """Wall time per QP over PIQP's own solve time per QP, for the same runs in both engines.
+def engine_batches(cases: Sequence[Scenario], width: int = DEFAULT_WIDTH) -> list[list[Scenario]]:
+    """The batches :func:`run_batch` runs ``cases`` in: by :func:`batch_key`, in order, ``width`` runs at most.
 
-    ``overhead_ratio``: the best of 3 passes of the runs as a sweep runs them (:func:`run_lockstep`,
-    up to ``DEFAULT_WIDTH`` runs in lockstep; runs given up there are run
-    again by the single-run loop, and both attempts count, in wall time and
-    in PIQP's time). ``overhead_ratio_single_run``: one run after the other
-    through :func:`run_scenario`, as ``cavlc run`` does. Also returns the QPs
-    of the runs (for the floor and the solver comparison).
+    Each batch has its own backend in the engine; a replay must too (a backend keeps its set-ups per
+    structure key, and equal keys of two batches need not have equal matrices).
+    """
+    groups: dict[Any, list[Scenario]] = {}
+    for sc in cases:
+        groups.setdefault(batch_key(sc), []).append(sc)
+    return [members[i : i + width] for members in groups.values() for i in range(0, len(members), width)]
+
+
+@dataclass
+class Recorded:
+    """What one engine batch handed its backend, in order: each QP group (arrays copied, with the rows the
+    backend was asked to solve) and each run released (its owner index)."""
+
+    backend: str
+    options: dict[str, Any]
+    ops: list[tuple[QPGroup, tuple[int, ...]] | int] = field(default_factory=list)
+
+    @property
+    def groups(self) -> list[QPGroup]:
+        return [op[0] for op in self.ops if not isinstance(op, int)]
+
+
+def _kept(a: FloatArray) -> FloatArray:
+    """``a`` itself if it is read-only and owns its data (the MPC's shared bounds: they never change, and
+    the solver boundary keeps their verdict by identity, so a copy would make the replay check each group's
+    bounds again where the engine did not), else a read-only copy."""
+    if a.flags.owndata and not a.flags.writeable:
+        return a
+    out = np.array(a, copy=True)
+    out.flags.writeable = False
+    return out
+
+
+class Collecting:
+    """A backend that passes everything to ``inner`` and keeps a copy of each group (benchmark instrumentation)."""
+
+    def __init__(self, inner: QPBackend, record: Recorded) -> None:
+        self.inner, self.record = inner, record
+        self.name = inner.name
+        self.stats = inner.stats  # the same object: the engine reads its deltas
+
+    def solve(self, group: QPGroup, rows: Sequence[int], effort: bool) -> Attempts:
+        copy = QPGroup(
+            group.structure, group.q.copy(), group.h.copy(), _kept(group.lb), _kept(group.ub), list(group.owners)
+        )
+        self.record.ops.append((copy, tuple(int(r) for r in rows)))
+        return self.inner.solve(group, rows, effort)
+
+    def release(self, owner: int) -> None:
+        self.record.ops.append(int(owner))
+        self.inner.release(owner)
+
+
+def collect_groups(cases: Sequence[Scenario]) -> list[Recorded]:
+    """The QP groups the engine makes for ``cases``, batch by batch (each batch with its scenarios' own
+    backend, wrapped by :class:`Collecting`); runs without events, as sweeps run them."""
+    out: list[Recorded] = []
+    for chunk in engine_batches(cases):
+        sc = chunk[0]
+        rec = Recorded(sc.solver.backend, sc.solver.options_dict())
+        run_batch(chunk, backend=Collecting(make_backend(rec.backend, rec.options), rec), events=False)
+        out.append(rec)
+    return out
+
+
+@dataclass
+class Replay:
+    """What a backend made of recorded groups: wall time of the whole replay, each group's time and solution."""
+
+    wall_s: float
+    qps: int
+    stats: SolveStats
+    seconds: dict[tuple[int, int], float]  # (batch, op index) -> solve_group's wall time [s]
+    x: dict[tuple[int, int], FloatArray]  # (batch, op index) -> x (k, n), NaN where not solved
+    solved: dict[tuple[int, int], Any]  # (batch, op index) -> solved (k,) bool
+
+
+def replay(
+    batches: Sequence[Recorded],
+    make: Callable[[Recorded], QPBackend],
+    *,
+    every: int = 1,
+    keep: bool = False,
+    limit: int | None = None,
+) -> Replay:
+    """``solve_group`` on each recorded group, in order, on a fresh backend per batch (``make``), releasing
+    runs where the engine released them. ``every``: every k-th group only (releases all kept);
+    ``limit``: stop after that many QPs; ``keep``: keep the solutions."""
+    stats = SolveStats()
+    seconds: dict[tuple[int, int], float] = {}
+    xs: dict[tuple[int, int], FloatArray] = {}
+    solved: dict[tuple[int, int], Any] = {}
+    qps = 0
+    clock = time.perf_counter
+    t_start = clock()
+    for b, rec in enumerate(batches):
+        backend = make(rec)
+        n_group = -1
+        for k, op in enumerate(rec.ops):
+            if isinstance(op, int):
+                backend.release(op)
+                continue
+            n_group += 1
+            if n_group % every:
+                continue
+            group = op[0]
+            t0 = clock()
+            sol = solve_group(backend, group)
+            seconds[b, k] = clock() - t0
+            qps += len(group.owners)
+            if keep:
+                xs[b, k], solved[b, k] = sol.x, sol.solved
+            if limit is not None and qps >= limit:
+                break
+        stats.add(backend.stats)
+        if limit is not None and qps >= limit:
+            break
+    return Replay(clock() - t_start, qps, stats, seconds, xs, solved)
+
+
+def overhead_ratio(cases: list[Scenario]) -> tuple[Figures, list[Recorded], PiqpCalls]:
+    """Wall time per QP over PIQP's own solve time per QP, for the same runs batched and one by one.
+
+    ``overhead_ratio``: the best of 3 passes of ``run_batch(cases, events=False)`` as a sweep runs them
+    (up to ``DEFAULT_WIDTH`` runs stepped together), PIQP's ``compute_timings`` on.
+    ``overhead_ratio_single_run``: one run after the other through :func:`run_scenario`, as ``cavlc run``
+    does (a batch of one, its own backend). Also returns the QP groups of the batched runs, as the engine
+    made them, and the engine's PIQP calls (for the floors and the solver comparison).
     """
     timed_cases = [with_piqp_timings(s) for s in cases]
-    run_lockstep(timed_cases[:8])  # warm-up: imports, first set-ups
+    run_batch(timed_cases[:2], events=False)  # warm-up: imports, first set-ups (bilane and a fig7 sample)
     passes: list[tuple[float, SolveStats]] = []
     for _ in range(3):  # best of 3, as the floors below
         pass_stats = SolveStats()
         t0 = time.perf_counter()
-        run_lockstep(timed_cases, stats=pass_stats, events=False)  # as sweeps run (their rows hold no events)
+        run_batch(timed_cases, events=False, stats=pass_stats)  # as sweeps run (their rows hold no events)
         passes.append((time.perf_counter() - t0, pass_stats))
-    lockstep_s, stats = min(passes, key=lambda p: p[0] / p[1].piqp_solve_s)
-    for s in cases[:2]:  # warm-up
-        run_scenario(s, solver=TimedPiqp(s.solver.options_dict()))
+    engine_s, stats = min(passes, key=lambda p: p[0] / p[1].solve_time_s)
+    for s in timed_cases[:2]:  # warm-up
+        run_scenario(s, solver=NativePiqp(s.solver.options_dict()))
     total = 0.0
-    count = 0
-    wall = piqp_solve = piqp_run = 0.0
-    for s in cases:
-        timed = TimedPiqp(s.solver.options_dict())
+    single = SolveStats()
+    for s in timed_cases:
         t0 = time.perf_counter()
-        run_scenario(s, solver=timed)
+        backend = NativePiqp(s.solver.options_dict())  # made inside the timing, as run_scenario would
+        run_scenario(s, solver=backend)
         total += time.perf_counter() - t0
-        count += timed.count
-        wall += timed.wall_s
-        piqp_solve += timed.piqp_solve_s
-        piqp_run += timed.piqp_run_s
-    qps: list[QP] = []
-    for s in cases:  # a separate pass, so copying the QPs is not in the timing above
-        collecting = Collecting(NativePiqp(s.solver.options_dict()))
-        run_scenario(s, solver=collecting)
-        qps.extend(collecting.qps)
+        single.add(backend.stats)
+    with recording_piqp_calls() as calls:  # a separate pass, so copying is not in the timings above
+        recorded = collect_groups(timed_cases)
+    n_groups = sum(len(r.groups) for r in recorded)
+    qps = [p[1].qps for p in passes]
     fig = {
-        "overhead_ratio": lockstep_s / stats.piqp_solve_s,
-        "overhead_lockstep_us_per_qp": lockstep_s / stats.qps * 1e6,
-        "overhead_lockstep_piqp_solve_us_per_qp": stats.piqp_solve_s / stats.qps * 1e6,
-        "overhead_lockstep_qps": float(stats.qps),
-        "overhead_lockstep_reruns": float(stats.rerun),
-        "overhead_lockstep_width": float(DEFAULT_WIDTH),
-        "overhead_ratio_single_run": total / piqp_solve,
-        "overhead_ratio_vs_piqp_run_time": total / piqp_run,
-        "overhead_ratio_vs_native_solve_wall": total / wall,
-        "overhead_loop_us_per_qp": total / count * 1e6,
-        "overhead_piqp_solve_us_per_qp": piqp_solve / count * 1e6,
-        "overhead_qps": float(count),
+        "overhead_ratio": engine_s / stats.solve_time_s,
+        "overhead_engine_us_per_qp": engine_s / stats.qps * 1e6,
+        "overhead_engine_piqp_solve_us_per_qp": stats.solve_time_s / stats.qps * 1e6,
+        "overhead_engine_qps": float(stats.qps),
+        # every pass solves the same QPs: the runs are deterministic
+        "overhead_engine_qps_spread": float(max(qps) - min(qps)),
+        "overhead_engine_setups": float(stats.setups),
+        "overhead_engine_width": float(DEFAULT_WIDTH),
+        "overhead_engine_batches": float(len(recorded)),
+        "overhead_engine_groups": float(n_groups),
+        "overhead_engine_qps_per_group": stats.qps / max(n_groups, 1),
+        "overhead_ratio_single_run": total / single.solve_time_s,
+        "overhead_single_run_us_per_qp": total / single.qps * 1e6,
+        "overhead_single_run_piqp_solve_us_per_qp": single.solve_time_s / single.qps * 1e6,
+        "overhead_single_run_qps": float(single.qps),
         "overhead_runs": float(len(cases)),
     }
     print(
-        f"overhead: {len(cases)} closed-loop runs. In lockstep (sweeps, width {DEFAULT_WIDTH}): {stats.qps} QPs, "
-        f"{fig['overhead_lockstep_us_per_qp']:.1f} us per QP against PIQP's own solve_time "
-        f"{fig['overhead_lockstep_piqp_solve_us_per_qp']:.1f} us: ratio {fig['overhead_ratio']:.2f}x (target <= 1.5x; "
-        f"{stats.rerun} run(s) given up and run again; {stats.setups} PIQP set-ups). "
-        f"One run at a time (cavlc run): {count} QPs, "
-        f"{fig['overhead_loop_us_per_qp']:.0f} us per QP against {fig['overhead_piqp_solve_us_per_qp']:.1f} us: "
-        f"{fig['overhead_ratio_single_run']:.1f}x (vs PIQP run_time {fig['overhead_ratio_vs_piqp_run_time']:.1f}x, "
-        f"vs NativePiqp.solve wall {fig['overhead_ratio_vs_native_solve_wall']:.1f}x)"
+        f"overhead: {len(cases)} closed-loop runs. Batched (sweeps, width {DEFAULT_WIDTH}, {len(recorded)} "
+        f"batch(es), without events): {stats.qps} QPs in {n_groups} groups, "
+        f"{fig['overhead_engine_us_per_qp']:.1f} us per QP against PIQP's own solve_time "
+        f"{fig['overhead_engine_piqp_solve_us_per_qp']:.1f} us: ratio {fig['overhead_ratio']:.2f}x (target <= 1.5x; "
+        f"best of 3; {stats.setups} PIQP set-ups). One run at a time (cavlc run): {single.qps} QPs, "
+        f"{fig['overhead_single_run_us_per_qp']:.0f} us per QP against "
+        f"{fig['overhead_single_run_piqp_solve_us_per_qp']:.1f} us: {fig['overhead_ratio_single_run']:.2f}x"
     )
-    return fig, qps
+    return fig, recorded, calls
+
+
+#: ``DenseSolver.update``'s positional order in piqp 0.7.
+PIQP_UPDATE_ORDER = ("P", "c", "A", "b", "G", "h_l", "h_u", "x_l", "x_u")
 
 
 class _RecordedSolver:
@@ -252,9 +413,11 @@ class _RecordedSolver:
         self.calls.append((self.id, "setup", {k: np.array(v, order="F") for k, v in kw.items()}))
         return self.inner.setup(**kw)
 
-    def update(self, **kw: Any) -> Any:
-        self.calls.append((self.id, "update", {k: np.array(v) for k, v in kw.items()}))
-        return self.inner.update(**kw)
+    def update(self, *args: Any, **kw: Any) -> Any:
+        """Recorded by keyword (positional calls use piqp 0.7's order), replayed by keyword."""
+        named = dict(zip(PIQP_UPDATE_ORDER, args, strict=False)) | kw
+        self.calls.append((self.id, "update", {k: np.array(v) for k, v in named.items() if v is not None}))
+        return self.inner.update(*args, **kw)
 
     def solve(self) -> Any:
         self.calls.append((self.id, "solve", None))
@@ -265,32 +428,55 @@ class _RecordedSolver:
         return self.inner.result
 
 
-def overhead_lockstep_floor(cases: list[Scenario]) -> Figures:
-    """``overhead_lockstep_floor_ratio``: lockstep's own PIQP calls (its per-run solvers' set-ups, updates and
-    solves, in its order) replayed through a bare Python loop, over PIQP's solve time: what that call pattern
-    costs before cavlc does anything (the rest of ``overhead_ratio`` is cavlc's own work)."""
-    import piqp
+@dataclass
+class PiqpCalls:
+    """Every call the engine made to its PIQP solvers, in order: ``(solver id, what, arguments)``, and each
+    solver's settings."""
 
-    calls: list[tuple[int, str, dict[str, Any] | None]] = []
+    calls: list[tuple[int, str, dict[str, Any] | None]] = field(default_factory=list)
+    options: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+
+@contextlib.contextmanager
+def recording_piqp_calls() -> Iterator[PiqpCalls]:
+    """While open, every solver :meth:`NativePiqp.new_solver` makes records its calls (:class:`_RecordedSolver`)."""
+    got = PiqpCalls()
     original = NativePiqp.new_solver
-    NativePiqp.new_solver = lambda self: _RecordedSolver(original(self), calls)  # type: ignore[method-assign]
+
+    def new_solver(self: NativePiqp) -> Any:
+        solver = _RecordedSolver(original(self), got.calls)
+        got.options[solver.id] = dict(self.options)
+        return solver
+
+    NativePiqp.new_solver = new_solver  # type: ignore[method-assign]
     try:
-        run_lockstep([with_piqp_timings(s) for s in cases])
+        yield got
     finally:
         NativePiqp.new_solver = original  # type: ignore[method-assign]
 
-    def replay() -> tuple[float, float]:
+
+def overhead_engine_floor(recorded: PiqpCalls) -> Figures:
+    """``overhead_engine_floor_ratio``: the engine's own PIQP calls (its per-run solvers' set-ups, updates and
+    solves, in its order, recorded by wrapping :meth:`NativePiqp.new_solver` while :func:`overhead_ratio`
+    collected the groups) replayed through a bare Python loop, over PIQP's solve time: what that call
+    pattern costs before cavlc does anything."""
+    import piqp
+
+    calls, options = recorded.calls, recorded.options
+
+    def replay_calls() -> tuple[float, float]:
         solvers: dict[int, Any] = {}
         solve_s = 0.0
         t0 = time.perf_counter()
         for sid, what, kw in calls:
             if what == "setup":
                 d = piqp.DenseSolver()
-                d.settings.compute_timings = True
+                for k, v in {**options[sid], "compute_timings": True}.items():
+                    setattr(d.settings, k, v)
                 d.setup(**(kw or {}))
                 solvers[sid] = d
-            elif what == "update":
-                solvers[sid].update(**(kw or {}))
+            elif what == "update":  # in piqp 0.7's positional order, as the engine calls it
+                solvers[sid].update(*((kw or {}).get(k) for k in PIQP_UPDATE_ORDER))
             else:
                 d = solvers[sid]
                 d.solve()
@@ -299,193 +485,190 @@ def overhead_lockstep_floor(cases: list[Scenario]) -> Figures:
                 solve_s += res.info.solve_time
         return time.perf_counter() - t0, solve_s
 
-    replay()  # warm-up
-    floor = min(w / sv for w, sv in (replay(), replay(), replay()))
+    replay_calls()  # warm-up
+    floor = min(w / sv for w, sv in (replay_calls(), replay_calls(), replay_calls()))
     setups = sum(1 for _, what, _ in calls if what == "setup")
     solves = sum(1 for _, what, _ in calls if what == "solve")
     print(
-        f"overhead floor in lockstep: its {solves} PIQP solves, {setups} set-ups (a solver per run and structure) "
-        f"and updates replayed through bare calls: {floor:.2f}x PIQP's solve_time (best of 3)"
+        f"overhead floor, the engine's PIQP calls: its {solves} solves, {setups} set-ups (a solver per run and "
+        f"structure) and updates replayed through bare calls: {floor:.2f}x PIQP's solve_time (best of 3)"
     )
-    return {"overhead_lockstep_floor_ratio": floor, "overhead_lockstep_setups": float(setups)}
+    return {
+        "overhead_engine_floor_ratio": floor,
+        "overhead_engine_floor_setups": float(setups),
+        "overhead_engine_floor_qps": float(solves),
+    }
 
 
-def overhead_floor(qps: list[QP], loop_us_per_qp: float) -> Figures:
-    """Where the loop's time per QP goes: the same QPs replayed, in order, through bare PIQP and cavlc's wrapper.
+def overhead_boundary(recorded: list[Recorded], engine_ratio: float) -> Figures:
+    """``overhead_boundary_ratio``: the QP groups as the engine made them, replayed in order (same owners,
+    the same releases) through :func:`solve_group` and a fresh :class:`NativePiqp` per batch, over PIQP's
+    solve time: what the solver boundary (the checks, the backend's loop over a group) costs over PIQP.
+    ``overhead_ratio`` less this is the engine's own work (problems, casts, planner, bookkeeping)."""
 
-    - ``overhead_floor_ratio``: a plain Python loop that only calls
-      ``DenseSolver.update`` + ``solve`` (``setup`` at a new structure) and
-      copies ``x``, over PIQP's own ``solve_time`` for the same calls: what
-      any Python caller of PIQP, one QP at a time, pays at least.
-    - ``overhead_wrapper_ratio``: :meth:`NativePiqp.solve` over the same
-      (checks, status, residual), over PIQP's ``solve_time``.
+    def make(rec: Recorded) -> QPBackend:
+        return NativePiqp({**rec.options, "compute_timings": True})
 
-    The rest of ``overhead_ratio`` is building the problems and the QPs,
-    the planner and the loop's bookkeeping.
-    """
-    import piqp
-
-    def bare() -> tuple[float, float]:
-        solvers: dict[Any, Any] = {}
-        solve_s = 0.0
-        t0 = time.perf_counter()
-        for qp in qps:
-            key = (qp.structure_key, qp.n, qp.m)
-            d = solvers.get(key)
-            if d is None or qp.structure_key is None:
-                d = piqp.DenseSolver()
-                d.settings.compute_timings = True
-                G = None if qp.G is None else np.asfortranarray(qp.G)
-                d.setup(P=np.asfortranarray(qp.P), c=qp.q, G=G, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
-                solvers[key] = d
-            else:
-                d.update(c=qp.q, h_u=qp.h, x_l=qp.lb, x_u=qp.ub)
-            d.solve()
-            np.array(d.result.x, copy=True)
-            solve_s += d.result.info.solve_time
-        return time.perf_counter() - t0, solve_s
-
-    def wrapped() -> tuple[float, float]:
-        timed = TimedPiqp({})
-        t0 = time.perf_counter()
-        for qp in qps:
-            timed.solve(qp)
-        return time.perf_counter() - t0, timed.piqp_solve_s
-
-    bare()  # warm-up
-    floor = min((w / sv for w, sv in (bare(), bare(), bare())), default=math.nan)
-    wrapper = min((w / sv for w, sv in (wrapped(), wrapped(), wrapped())), default=math.nan)
-    w, sv = bare()
+    replay(recorded, make)  # warm-up
+    runs = [replay(recorded, make) for _ in range(3)]
+    best = min(runs, key=lambda r: r.wall_s / r.stats.solve_time_s)
+    ratio = best.wall_s / best.stats.solve_time_s
+    n_groups = sum(len(r.groups) for r in recorded)
     fig = {
-        "overhead_floor_ratio": floor,
-        "overhead_wrapper_ratio": wrapper,
-        "overhead_floor_us_per_qp": w / len(qps) * 1e6,
-        "overhead_floor_piqp_solve_us_per_qp": sv / len(qps) * 1e6,
+        "overhead_boundary_ratio": ratio,
+        "overhead_boundary_us_per_qp": best.wall_s / best.qps * 1e6,
+        "overhead_boundary_qps": float(best.qps),
+        "overhead_boundary_setups": float(best.stats.setups),
     }
     print(
-        f"overhead floor: the same {len(qps)} QPs replayed through bare PIQP calls {floor:.2f}x PIQP's solve_time "
-        f"(best of 3), through NativePiqp.solve {wrapper:.2f}x; the loop {loop_us_per_qp:.0f} us per QP against "
-        f"{fig['overhead_floor_us_per_qp']:.0f} us for the bare calls"
+        f"overhead floor, the solver boundary: the engine's {n_groups} QP groups ({best.qps} QPs) replayed "
+        f"through solve_group + NativePiqp: {ratio:.2f}x PIQP's solve_time (best of 3); the engine's own work "
+        f"is the rest of overhead_ratio, {engine_ratio - ratio:+.2f}"
     )
     return fig
 
 
-def _solve_all(solve: Any, qps: list[QP]) -> tuple[list[float], list[QPResult]]:
-    times: list[float] = []
-    results: list[QPResult] = []
-    for qp in qps:
-        t0 = time.perf_counter()
-        r = solve(qp)
-        times.append(time.perf_counter() - t0)
-        results.append(r)
-    return times, results
-
-
-def polish(qp: QP, x: FloatArray, tol: float = 1e-7) -> FloatArray | None:
-    """The exact solution on the active set of ``x`` (KKT system solved directly), or ``None``.
+def polish(
+    P: FloatArray, G: FloatArray, q: FloatArray, h: FloatArray, lb: FloatArray, ub: FloatArray, x: FloatArray
+) -> FloatArray | None:
+    """The exact solution of one QP on the active set of ``x`` (KKT system solved directly), or ``None``.
 
     Accepted only if it is feasible (residual <= 1e-9), its multipliers are
     >= -1e-9 and the KKT system is met: then it is the QP's optimum (``P`` is
     positive definite here, so the optimum is unique).
     """
-    n = qp.n
+    tol = 1e-7
+    n = len(x)
     eye = np.eye(n)
-    rows: list[FloatArray] = []
-    rhs: list[FloatArray] = []
-    if qp.G is not None and qp.h is not None:
-        active = qp.G @ x >= qp.h - tol
-        rows.append(qp.G[active])
-        rhs.append(qp.h[active])
-    if qp.lb is not None:
-        active = x <= qp.lb + tol
-        rows.append(-eye[active])
-        rhs.append(-qp.lb[active])
-    if qp.ub is not None:
-        active = x >= qp.ub - tol
-        rows.append(eye[active])
-        rhs.append(qp.ub[active])
-    A = np.vstack(rows) if rows else np.zeros((0, n))
-    b = np.concatenate(rhs) if rhs else np.zeros(0)
+    act_g = G @ x >= h - tol
+    act_lb = x <= lb + tol
+    act_ub = x >= ub - tol
+    A = np.vstack([G[act_g], -eye[act_lb], eye[act_ub]])
+    b = np.concatenate([h[act_g], -lb[act_lb], ub[act_ub]])
     m = A.shape[0]
-    K = np.block([[qp.P, A.T], [A, np.zeros((m, m))]])
-    target = np.concatenate([-qp.q, b])
+    K = np.block([[P, A.T], [A, np.zeros((m, m))]])
+    target = np.concatenate([-q, b])
     sol = np.linalg.lstsq(K, target, rcond=None)[0]
     xp, lam = sol[:n], sol[n:]
-    ok = constraint_residual(qp, xp) <= 1e-9 and bool(np.all(lam >= -1e-9)) and np.allclose(K @ sol, target, atol=1e-8)
+    ok = (
+        max_violation(G, h, lb, ub, xp) <= 1e-9
+        and bool(np.all(lam >= -1e-9))
+        and np.allclose(K @ sol, target, atol=1e-8)
+    )
     return np.asarray(xp, dtype=np.float64) if ok else None
 
 
-def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
-    """Every backend on the same QPs: median time per solve and largest deviation from the reference.
+def polish_group(group: QPGroup, x: FloatArray, solved: Any) -> list[FloatArray | None]:
+    """:func:`polish` for each QP of a group (``None`` where not solved or not accepted)."""
+    st = group.structure
+    return [
+        polish(st.P, st.G, group.q[j], group.h[j], group.lb, group.ub, x[j]) if solved[j] else None
+        for j in range(len(group.owners))
+    ]
 
-    Reference: native PIQP with tight tolerances, then polished on its active
-    set (:func:`polish`); deviations are taken over the QPs whose polish was
-    accepted. PIQP at its default duality-gap tolerance was off by up to ~1e-3
-    (daqp's x had a lower objective, feasible to 1e-13), hence the polish.
-    """
+
+def solver_backends() -> dict[str, Callable[[], QPBackend]]:
+    """Every backend compared by :func:`solvers`, by figure name."""
     import qpsolvers
 
-    _, tight = _solve_all(NativePiqp(REFERENCE_OPTIONS).solve, qps)
-    reference = [None if r.x is None else polish(qp, r.x) for qp, r in zip(qps, tight, strict=True)]
-    backends: dict[str, Any] = {
-        "piqp_native": NativePiqp().solve,
-        "piqp_native_tight": NativePiqp(REFERENCE_OPTIONS).solve,
+    backends: dict[str, Callable[[], QPBackend]] = {
+        "piqp_native": lambda: NativePiqp(),
+        "piqp_native_tight": lambda: NativePiqp(REFERENCE_OPTIONS),
+        "daqp_native": lambda: NativeDaqp(),
     }
     for name in sorted(qpsolvers.available_solvers):
-        backends[f"qpsolvers_{name}"] = lambda qp, name=name: solve_with_qpsolvers(qp, name)
+        backends[f"qpsolvers_{name}"] = functools.partial(Qpsolvers, name)
+    return backends
+
+
+def solvers(recorded: list[Recorded], stride: int) -> tuple[Figures, dict[str, Any]]:
+    """Every backend on the engine's QP groups (every ``stride``-th), replayed in order with the same owners.
+
+    Time per QP: a backend's total ``solve_group`` time over its QPs (and the median over groups of a
+    group's time over its size). Reference: native PIQP with tight tolerances, then polished on its active
+    set (:func:`polish`); deviations (per QP, the largest ``|x - x_ref|``) are taken over the QPs whose
+    polish was accepted. PIQP at its default duality-gap tolerance was off by up to ~1e-3 (daqp's x had a
+    lower objective, feasible to 1e-13), hence the polish.
+    """
+    tight = replay(recorded, lambda rec: NativePiqp(REFERENCE_OPTIONS), every=stride, keep=True)
+    reference: dict[tuple[int, int], list[FloatArray | None]] = {}
+    for (b, k), x in tight.x.items():
+        op = recorded[b].ops[k]
+        assert not isinstance(op, int)
+        reference[b, k] = polish_group(op[0], x, tight.solved[b, k])
     rows: dict[str, dict[str, float]] = {}
-    warmup_us: dict[str, float] = {}
-    for name, solve in backends.items():
-        with warnings.catch_warnings():  # qpsolvers warns on every sparse conversion and failed solve
+    base_us = math.nan
+    for name, new in solver_backends().items():
+
+        def make(rec: Recorded, new: Callable[[], QPBackend] = new) -> QPBackend:
+            return new()
+
+        with warnings.catch_warnings():  # qpsolvers warns on sparse conversions and failed solves
             warnings.simplefilter("ignore")
-            warm, _ = _solve_all(solve, qps[: min(len(qps), 50)])  # warm-up
-            warmup_us[name] = statistics.median(warm) * 1e6
-            # a backend 5x slower than the default path on the warm-up runs on every 4th QP only
-            stride = SLOW_STRIDE if warmup_us[name] > 5.0 * warmup_us["piqp_native"] else 1
-            times, results = _solve_all(solve, qps[::stride])
-        deviation = 0.0
-        missed = 0  # solved by the tight reference, not by this backend
-        for ref, r, t in zip(reference[::stride], results, tight[::stride], strict=True):
-            if t.x is not None and r.x is None:
-                missed += 1
-            if ref is not None and r.x is not None:
-                deviation = max(deviation, float(np.max(np.abs(r.x - ref))))
+            warm = replay(recorded, make, every=stride, limit=50)  # warm-up
+            warm_us = sum(warm.seconds.values()) / max(warm.qps, 1) * 1e6
+            if name == "piqp_native":
+                base_us = warm_us
+            # a backend 5x slower than the default path on the warm-up runs on every 4th group only
+            every = stride * (SLOW_STRIDE if warm_us > 5.0 * base_us else 1)
+            got = replay(recorded, make, every=every, keep=True)
+        deviation, missed, compared = 0.0, 0, 0
+        per_qp: list[float] = []
+        for key, x in got.x.items():
+            ref, ok_tight = reference[key], tight.solved[key]
+            size = len(ref)
+            per_qp.append(got.seconds[key] / size)
+            for j in range(size):
+                if ok_tight[j] and not got.solved[key][j]:
+                    missed += 1
+                if ref[j] is not None and got.solved[key][j]:
+                    deviation = max(deviation, float(np.max(np.abs(x[j] - ref[j]))))
+                    compared += 1
         rows[name] = {
-            "median_us": statistics.median(times) * 1e6,
+            "us_per_qp": sum(got.seconds.values()) / got.qps * 1e6,
+            "median_us_per_qp": statistics.median(per_qp) * 1e6,
             "max_deviation": deviation,
             "missed": float(missed),
-            "qps": float(len(results)),
+            "qps": float(got.qps),
+            "compared": float(compared),
+            "every": float(every),
         }
-    base = rows["piqp_native"]["median_us"]
-    n_tight = sum(r.x is not None for r in tight)
-    n_ref = sum(r is not None for r in reference)
+    base = rows["piqp_native"]["us_per_qp"]
+    n_groups = sum(len(r.groups) for r in recorded)
+    n_ref = sum(x is not None for ref in reference.values() for x in ref)
+    n_tight = int(sum(int(np.sum(s)) for s in tight.solved.values()))
     print(
-        f"solvers: {len(qps)} closed-loop QPs, {n_tight} solved by native PIQP at tight tolerances "
-        f"(eps {REFERENCE_OPTIONS['eps_abs']:g}, duality gap {REFERENCE_OPTIONS['eps_duality_gap_rel']:g}),"
-        f" {n_ref} of them polished to the exact optimum (the reference)"
+        f"solvers: the engine's QP groups, every {stride}th of {n_groups} ({tight.qps} QPs), replayed in order; "
+        f"{n_tight} solved by native PIQP at tight tolerances (eps {REFERENCE_OPTIONS['eps_abs']:g}, duality gap "
+        f"{REFERENCE_OPTIONS['eps_duality_gap_rel']:g}), {n_ref} of them polished to the exact optimum (the reference)"
     )
     print(
-        f"  {'backend':<20} {'median us':>10} {'x native':>9} {'max |x - ref|':>14} {'missed':>7} {'QPs':>7}"
-        "  accurate+fast"
+        f"  {'backend':<20} {'us/QP':>8} {'median':>8} {'x native':>9} {'max |x - ref|':>14} {'missed':>7} "
+        f"{'QPs':>7}  accurate+fast"
     )
-    fig: Figures = {"solver_qps": float(len(qps)), "solver_reference_qps": float(n_ref)}
+    fig: Figures = {
+        "solver_qps": float(tight.qps),
+        "solver_groups": float(len(tight.x)),
+        "solver_reference_qps": float(n_ref),
+        "solver_tight_solved_qps": float(n_tight),
+    }
     for name, row in rows.items():
-        ratio = row["median_us"] / base
+        ratio = row["us_per_qp"] / base
         accurate = row["max_deviation"] < ACCURATE and row["missed"] == 0
+        row["accurate"] = float(accurate)
+        row["fast"] = float(ratio <= 1.0)
         mark = "*" if accurate and ratio <= 1.0 else ""
         print(
-            f"  {name:<20} {row['median_us']:>10.1f} {ratio:>9.2f} {row['max_deviation']:>14.2e} "
-            f"{int(row['missed']):>7} {int(row['qps']):>7}  {mark}"
+            f"  {name:<20} {row['us_per_qp']:>8.1f} {row['median_us_per_qp']:>8.1f} {ratio:>9.2f} "
+            f"{row['max_deviation']:>14.2e} {int(row['missed']):>7} {int(row['qps']):>7}  {mark}"
         )
         row["ratio_to_piqp_native"] = ratio
-        fig[f"solver_{name}_median_us"] = row["median_us"]
-        fig[f"solver_{name}_ratio_to_piqp_native"] = ratio
-        fig[f"solver_{name}_max_deviation"] = row["max_deviation"]
-        fig[f"solver_{name}_missed"] = row["missed"]
-        fig[f"solver_{name}_qps"] = row["qps"]
+        for what in ("us_per_qp", "median_us_per_qp", "ratio_to_piqp_native", "max_deviation", "missed", "qps"):
+            fig[f"solver_{name}_{what}"] = row[what]
+        fig[f"solver_{name}_accurate"] = row["accurate"]
     print(
         f"  * accurate (deviation < {ACCURATE:g}, nothing missed) and no slower than piqp_native; backends over 5x"
-        f" piqp_native on the first 50 QPs ran every {SLOW_STRIDE}th QP"
+        f" piqp_native on the first 50 QPs ran every {SLOW_STRIDE}th of those groups"
     )
     return fig, rows
 
@@ -493,68 +676,104 @@ def solvers(qps: list[QP]) -> tuple[Figures, dict[str, Any]]:
 NEAR_ROLES = ("FHDV1", "PHDV1")
 
 
-def collect_near_problems(cases: list[Scenario]) -> list[tuple[ChdvMpc, ChdvProblem, int, Scenario]]:
-    """Every near-CHDV problem the closed loop casts to a QP, in order: ``(mpc, problem, level, scenario)``.
+@dataclass
+class NearCast:
+    """One call of :meth:`ChdvMpc.cast` for a near CHDV, as the engine made it (problems copied)."""
 
-    The runs use their scenario's own solver; ``ChdvMpc.to_qp`` is wrapped for
-    the duration, so the problems are exactly those the loop solved (every
-    level of the relaxation ladder it tried, feasibility checks included).
+    batch: int  # the engine batch (its own mpc and backend)
+    mpc: ChdvMpc
+    problems: Problems
+    rows: IntArray
+    level: int
+    profiles: tuple[CooperationProfile, ...]
+    scenario: Scenario  # the batch's first scenario (its timing, weights and controller are the batch's)
+
+    @property
+    def qps(self) -> int:
+        return len(self.rows)
+
+
+def _copy_problems(pb: Problems) -> Problems:
+    def cp(a: Any) -> Any:
+        return None if a is None else np.array(a, copy=True)
+
+    return Problems(
+        pb.role,
+        pb.side,
+        cp(pb.runs),
+        cp(pb.profile),
+        cp(pb.x0),
+        {k: cp(v) for k, v in pb.bounds.items()},
+        cp(pb.x_track),
+        cp(pb.v_track),
+        cp(pb.u_prev),
+        cp(pb.q_u),
+        cp(pb.h),
+    )
+
+
+def collect_near_problems(cases: list[Scenario]) -> list[NearCast]:
+    """Every near-CHDV cast the closed loop makes, in order (:class:`NearCast`).
+
+    The runs are batched as the engine batches them (:func:`engine_batches`), with their scenarios' own
+    solver; ``ChdvMpc.cast`` is wrapped for the duration, so the problems are exactly those the engine
+    solved (every level of the relaxation ladder it tried, feasibility checks and fallbacks included).
     """
     from unittest import mock
 
-    seen: list[tuple[ChdvMpc, ChdvProblem, int, Scenario]] = []
-    real = ChdvMpc.to_qp
-    current: list[Scenario] = []
+    seen: list[NearCast] = []
+    real = ChdvMpc.cast
+    current: list[tuple[int, Scenario]] = []
 
-    def to_qp(self: ChdvMpc, pb: ChdvProblem, level: int) -> tuple[QP, int, int]:
+    def cast(
+        self: ChdvMpc, pb: Problems, rows: IntArray, level: int, profiles: Sequence[CooperationProfile]
+    ) -> list[tuple[IntArray, QPGroup]]:
         if pb.role in NEAR_ROLES:
-            seen.append((self, pb, level, current[-1]))
-        return real(self, pb, level)
+            b, sc = current[-1]
+            seen.append(NearCast(b, self, _copy_problems(pb), np.array(rows, copy=True), level, tuple(profiles), sc))
+        return real(self, pb, rows, level, profiles)
 
-    with mock.patch.object(ChdvMpc, "to_qp", to_qp):
-        for s in cases:
-            current.append(s)
-            run_scenario(s)
+    with mock.patch.object(ChdvMpc, "cast", cast):
+        for b, chunk in enumerate(engine_batches(cases)):
+            current.append((b, chunk[0]))
+            run_batch(chunk, events=False)
     return seen
 
 
-def _median_us(times: list[float]) -> float:
-    return statistics.median(times) * 1e6
-
-
-def cvxpy_speedup(quick: bool) -> tuple[Figures, dict[str, Any]]:
+def cvxpy_speedup(size: Size) -> tuple[Figures, dict[str, Any]]:
     """The near-CHDV QP in cvxpy with Parameters (``benchmarks/cvxpy_near.py``) against cavlc's path.
 
-    Same sequence of closed-loop near-CHDV problems for both (``bilane`` and
-    fig7 samples, collected by :func:`collect_near_problems`). cavlc's step:
-    ``ChdvMpc.to_qp`` + :meth:`NativePiqp.solve`. cvxpy's step: set the
-    parameters + ``problem.solve()``, each problem built once per structure;
-    its first solve (the compile) is excluded: one untimed pass over the
-    whole sequence first, for both paths. cvxpy is timed with PIQP (the same
-    solver: sparse backend, as cvxpy calls it by default, and dense, as
-    cavlc does) and with cvxpy's own default choice; ``cvxpy_speedup`` is
-    against the fastest of these. The two timed passes of each are alternated
-    and the lower median kept.
+    Same sequence of closed-loop near-CHDV problems for both (``bilane`` and fig7 samples, collected by
+    :func:`collect_near_problems`; every k-th cast, about ``size.cvxpy_keep`` QPs). cavlc's path per
+    cast: ``ChdvMpc.cast`` + ``solve_group`` on native PIQP, the groups as the engine made them (a
+    backend per engine batch, the owners the engine's); ``cvxpy_cavlc_one_qp_us``: the same QPs one at a
+    time (a cast of one row, a group of one). cvxpy's step, per QP: set the parameters from one row of the
+    problems (:class:`NearRow`) + ``problem.solve()``, each problem built once per structure; its first
+    solve (the compile) is excluded: one untimed pass over the whole sequence first, for every path.
+    cvxpy is timed with PIQP (the same solver: sparse backend, as cvxpy calls it by default, and dense,
+    as cavlc does) and with cvxpy's own default choice; ``cvxpy_speedup`` is the fastest of these per QP
+    over cavlc's engine path per QP (``cvxpy_speedup_one_qp``: over one QP at a time). Two timed passes of
+    each, alternated, the faster kept; every time per QP is a pass's total over its QPs.
 
-    Agreement: at default settings, the largest ``|x_cvxpy - x_cavlc|``;
-    at tight PIQP settings on both sides (the formulation check), the largest
-    deviation of cvxpy's x from the exact optimum of cavlc's QP (the
-    :func:`polish`-ed tight solution).
+    Agreement: at default settings, the largest ``|x_cvxpy - x_cavlc|``; at tight PIQP settings on both
+    sides (the formulation check), the largest deviation of cvxpy's x from the exact optimum of cavlc's
+    QP (the :func:`polish`-ed tight solution).
     """
     import cvxpy as cp
 
     near = _benchmark_module("cvxpy_near")
     plan = plan_sweep(quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml")))
-    stride = 40 if quick else 10
     cases = [load_scenario(SCENARIOS / "bilane.yaml")]
-    cases += [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, stride)]
+    cases += [sample_scenario(plan, plan.spec(i)) for i in range(0, plan.n_samples, size.cvxpy_stride)]
     collected = collect_near_problems(cases)
     if not collected:
-        raise RuntimeError("no near-CHDV problem went through ChdvMpc.to_qp: the loop builds its QPs another way now")
-    keep = 600 if quick else 6000  # evenly spread over the sequence: every k-th problem
-    items = collected[:: max(1, len(collected) // keep)]
+        raise RuntimeError("no near-CHDV problem went through ChdvMpc.cast: the engine casts its QPs another way")
+    total = sum(c.qps for c in collected)
+    items = collected[:: max(1, total // size.cvxpy_keep)]  # evenly spread over the sequence
+    n_qps = sum(c.qps for c in items)
+    views = [[near.NearRow.of(c.problems, int(r), c.profiles) for r in c.rows] for c in items]
 
-    def models(options: dict[str, Any]) -> Any:
+    def models(options: dict[str, Any]) -> tuple[Callable[[Scenario], Any], dict[Any, Any]]:
         cache: dict[Any, Any] = {}
 
         def model_for(s: Scenario) -> Any:
@@ -565,37 +784,62 @@ def cvxpy_speedup(quick: bool) -> tuple[Figures, dict[str, Any]]:
 
         return model_for, cache
 
-    native = NativePiqp()
+    def solutions(casts: list[tuple[IntArray, QPGroup]], sols: list[Any], n: int) -> list[FloatArray | None]:
+        out: list[FloatArray | None] = [None] * n
+        for (sel, _), sol in zip(casts, sols, strict=True):
+            for j, pos in enumerate(sel.tolist()):
+                out[pos] = sol.x[j].copy() if sol.solved[j] else None
+        return out
 
-    def cavlc_pass() -> tuple[list[float], list[FloatArray | None]]:
-        times: list[float] = []
+    def cavlc_pass(natives: dict[int, NativePiqp]) -> tuple[float, list[FloatArray | None]]:
+        """The engine's path: one cast per problem, its groups through solve_group."""
+        seconds = 0.0
         xs: list[FloatArray | None] = []
-        for mpc, pb, level, _ in items:
+        for c in items:
+            native = natives.setdefault(c.batch, NativePiqp())
             t0 = time.perf_counter()
-            qp, _, _ = mpc.to_qp(pb, level)
-            r = native.solve(qp)
-            times.append(time.perf_counter() - t0)
-            xs.append(r.x)
-        return times, xs
+            casts = c.mpc.cast(c.problems, c.rows, c.level, c.profiles)
+            sols = [solve_group(native, g) for _, g in casts]
+            seconds += time.perf_counter() - t0
+            xs.extend(solutions(casts, sols, c.qps))
+        return seconds / n_qps, xs
 
-    def cvxpy_pass(model_for: Any) -> tuple[list[float], list[FloatArray | None]]:
-        times: list[float] = []
+    def cavlc_one_pass(natives: dict[int, NativePiqp]) -> tuple[float, list[FloatArray | None]]:
+        """One QP at a time: a cast of one row, a group of one."""
+        seconds = 0.0
         xs: list[FloatArray | None] = []
-        for _, pb, level, s in items:
-            model = model_for(s)
-            t0 = time.perf_counter()
-            x = model.solve(pb, level)
-            times.append(time.perf_counter() - t0)
-            xs.append(x)
-        return times, xs
+        for c in items:
+            native = natives.setdefault(c.batch, NativePiqp())
+            for r in range(c.qps):
+                t0 = time.perf_counter()
+                casts = c.mpc.cast(c.problems, c.rows[r : r + 1], c.level, c.profiles)
+                sols = [solve_group(native, g) for _, g in casts]
+                seconds += time.perf_counter() - t0
+                xs.extend(solutions(casts, sols, 1))
+        return seconds / n_qps, xs
+
+    def cvxpy_pass(model_for: Callable[[Scenario], Any]) -> tuple[float, list[FloatArray | None]]:
+        seconds = 0.0
+        xs: list[FloatArray | None] = []
+        for c, rows in zip(items, views, strict=True):
+            model = model_for(c.scenario)
+            for row in rows:
+                t0 = time.perf_counter()
+                x = model.solve(row, c.level)
+                seconds += time.perf_counter() - t0
+                xs.append(x)
+        return seconds / n_qps, xs
 
     variants: dict[str, dict[str, Any]] = {
         "cvxpy_piqp": {"solver": cp.PIQP},
         "cvxpy_piqp_dense": {"solver": cp.PIQP, "backend": "dense"},
         "cvxpy_default": {},
     }
-    _, cavlc_x = cavlc_pass()  # warm-up: structures cached, solvers set up
-    runs: dict[str, list[float]] = {"cavlc": []}
+    engine_natives: dict[int, NativePiqp] = {}
+    one_natives: dict[int, NativePiqp] = {}
+    _, cavlc_x = cavlc_pass(engine_natives)  # warm-up: structures cached, solvers set up
+    cavlc_one_pass(one_natives)
+    runs: dict[str, list[float]] = {"cavlc": [], "cavlc_one_qp": []}
     results: dict[str, list[FloatArray | None]] = {"cavlc": cavlc_x}
     compile_s: dict[str, float] = {}
     structures = 0
@@ -605,13 +849,13 @@ def cvxpy_speedup(quick: bool) -> tuple[Figures, dict[str, Any]]:
         _, results[name] = cvxpy_pass(model_for)  # first pass: compiles each structure (not timed)
         compile_s[name] = sum(m.compile_s for m in cache.values())
         structures = max(structures, sum(m.n_structures for m in cache.values()))
-        solver_names = {m.last_solver for m in cache.values() if m.last_solver}
-        chosen[name] = ",".join(sorted(solver_names))
+        chosen[name] = ",".join(sorted({m.last_solver for m in cache.values() if m.last_solver}))
         runs[name] = []
     for _ in range(2):  # alternated: a burst of load elsewhere hits every path alike
-        runs["cavlc"].append(_median_us(cavlc_pass()[0]))
+        runs["cavlc"].append(cavlc_pass(engine_natives)[0] * 1e6)
+        runs["cavlc_one_qp"].append(cavlc_one_pass(one_natives)[0] * 1e6)
         for name, (model_for, _) in makers.items():
-            runs[name].append(_median_us(cvxpy_pass(model_for)[0]))
+            runs[name].append(cvxpy_pass(model_for)[0] * 1e6)
     us = {name: min(v) for name, v in runs.items()}
 
     def deviation(a: list[FloatArray | None], b: list[FloatArray | None]) -> tuple[float, int, int]:
@@ -624,58 +868,71 @@ def cvxpy_speedup(quick: bool) -> tuple[Figures, dict[str, Any]]:
         return worst, only_a, only_b
 
     # the formulation check: both at tight PIQP settings, cvxpy against the exact optimum of cavlc's QP
-    tight_native = NativePiqp(REFERENCE_OPTIONS)
+    tight_natives: dict[int, NativePiqp] = {}
     exact: list[FloatArray | None] = []
-    for mpc, pb, level, _ in items:
-        qp, _, _ = mpc.to_qp(pb, level)
-        r = tight_native.solve(qp)
-        exact.append(None if r.x is None else polish(qp, r.x))
+    tight_x: list[FloatArray | None] = []
+    for c in items:
+        native = tight_natives.setdefault(c.batch, NativePiqp(REFERENCE_OPTIONS))
+        casts = c.mpc.cast(c.problems, c.rows, c.level, c.profiles)
+        sols = [solve_group(native, g) for _, g in casts]
+        here_exact: list[FloatArray | None] = [None] * c.qps
+        for (sel, g), sol in zip(casts, sols, strict=True):
+            for j, x in zip(sel.tolist(), polish_group(g, sol.x, sol.solved), strict=True):
+                here_exact[j] = x
+        exact.extend(here_exact)
+        tight_x.extend(solutions(casts, sols, c.qps))
     tight_for, _ = models({"solver": cp.PIQP, **REFERENCE_OPTIONS})
     _, tight_cvxpy = cvxpy_pass(tight_for)
     tight_dev, _, _ = deviation(exact, tight_cvxpy)
-    # cavlc's own precision at the same settings, for scale
-    native_tight_dev, _, _ = deviation(
-        exact, [tight_native.solve(mpc.to_qp(pb, level)[0]).x for mpc, pb, level, _ in items]
-    )
+    native_tight_dev, _, _ = deviation(exact, tight_x)  # cavlc's own precision at the same settings, for scale
     n_exact = sum(x is not None for x in exact)
 
-    fig: Figures = {"cvxpy_qps": float(len(items)), "cvxpy_structures": float(structures)}
-    fig["cvxpy_cavlc_us_per_step"] = us["cavlc"]
+    fig: Figures = {
+        "cvxpy_qps": float(n_qps),
+        "cvxpy_casts": float(len(items)),
+        "cvxpy_structures": float(structures),
+        "cvxpy_cavlc_us_per_qp": us["cavlc"],
+        "cvxpy_cavlc_one_qp_us": us["cavlc_one_qp"],
+    }
     print(
-        f"cvxpy: {len(items)} closed-loop near-CHDV problems ({len(cases)} runs, {structures} structures); "
-        f"medians per step, best of 2 alternated passes after an untimed (compiling) pass"
+        f"cvxpy: {n_qps} closed-loop near-CHDV QPs in {len(items)} casts ({len(cases)} runs, {structures} "
+        f"structures); time per QP (a pass's total over its QPs), best of 2 alternated passes after an untimed "
+        f"(compiling) pass"
     )
-    print(f"  cavlc (to_qp + NativePiqp.solve)  {us['cavlc']:8.1f} us")
+    print(f"  cavlc (cast + solve_group, the engine's groups)   {us['cavlc']:8.1f} us")
+    print(f"  cavlc one QP at a time (a group of one)           {us['cavlc_one_qp']:8.1f} us")
     fastest = min(variants, key=lambda k: us[k])
     for name in variants:
         dev, only_cavlc, only_cvxpy = deviation(results["cavlc"], results[name])
         ratio = us[name] / us["cavlc"]
-        fig[f"{name}_us_per_step"] = us[name]
+        fig[f"{name}_us_per_qp"] = us[name]
         fig[f"{name}_ratio_to_cavlc"] = ratio
         fig[f"{name}_compile_s"] = compile_s[name]
         fig[f"{name}_max_deviation_default"] = dev
         fig[f"{name}_solved_only_by_cavlc"] = float(only_cavlc)
         fig[f"{name}_solved_only_by_cvxpy"] = float(only_cvxpy)
         print(
-            f"  {name:<32} {us[name]:8.1f} us ({ratio:5.1f}x cavlc; solver {chosen[name]}; first solves "
+            f"  {name:<48} {us[name]:8.1f} us ({ratio:5.1f}x cavlc; solver {chosen[name]}; first solves "
             f"{compile_s[name]:.2f} s); max |x - x_cavlc| {dev:.1e} at default settings; solved only by cavlc "
             f"{only_cavlc}, only by cvxpy {only_cvxpy}"
         )
     fig["cvxpy_speedup"] = us[fastest] / us["cavlc"]
+    fig["cvxpy_speedup_one_qp"] = us[fastest] / us["cavlc_one_qp"]
     fig["cvxpy_max_deviation_tight"] = tight_dev
     fig["cvxpy_cavlc_max_deviation_tight"] = native_tight_dev
     fig["cvxpy_tight_reference_qps"] = float(n_exact)
     print(
-        f"  cvxpy_speedup {fig['cvxpy_speedup']:.1f}x (against the fastest, {fastest}; target >= 20x); formulation "
-        f"check at tight PIQP settings, over the {n_exact} QPs with an exact optimum: max |x_cvxpy - x_exact| "
-        f"{tight_dev:.1e} (tolerance {CVXPY_AGREEMENT:g}; cavlc's own at those settings {native_tight_dev:.1e})"
+        f"  cvxpy_speedup {fig['cvxpy_speedup']:.1f}x (the fastest, {fastest}, against the engine's path; target "
+        f">= 20x), one QP at a time {fig['cvxpy_speedup_one_qp']:.1f}x; formulation check at tight PIQP settings, "
+        f"over the {n_exact} QPs with an exact optimum: max |x_cvxpy - x_exact| {tight_dev:.1e} (tolerance "
+        f"{CVXPY_AGREEMENT:g}; cavlc's own at those settings {native_tight_dev:.1e})"
     )
     if tight_dev > CVXPY_AGREEMENT:
         print(f"  WARNING: cvxpy's solution differs from cavlc's by more than {CVXPY_AGREEMENT:g}")
-    return fig, {"us_per_step": us, "passes_us": runs, "solver": chosen}
+    return fig, {"us_per_qp": us, "passes_us": runs, "solver": chosen}
 
 
-def _median_run(cmd: list[str], repeats: int = 5) -> float:
+def _median_run(cmd: list[str], repeats: int) -> float:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -684,22 +941,23 @@ def _median_run(cmd: list[str], repeats: int = 5) -> float:
     return statistics.median(times)
 
 
-def startup() -> Figures:
-    """``cavlc --help`` and ``cavlc validate`` against a bare interpreter (subprocess medians of 5)."""
+def startup(repeats: int) -> Figures:
+    """``cavlc --help`` and ``cavlc validate`` against a bare interpreter (subprocess medians of ``repeats``)."""
     script = Path(sys.executable).parent / "cavlc"
     cavlc = [str(script)] if script.exists() else [sys.executable, "-m", "cavlc"]
-    bare = _median_run([sys.executable, "-c", "pass"])
-    help_ = _median_run([*cavlc, "--help"])
-    validate = _median_run([*cavlc, "validate", str(SCENARIOS / "single.yaml")])
+    bare = _median_run([sys.executable, "-c", "pass"], repeats)
+    help_ = _median_run([*cavlc, "--help"], repeats)
+    validate = _median_run([*cavlc, "validate", str(SCENARIOS / "single.yaml")], repeats)
     fig = {
         "startup_python_ms": bare * 1e3,
         "startup_help_ms": help_ * 1e3,
         "startup_validate_ms": validate * 1e3,
         "startup_help_ratio": help_ / bare,
         "startup_validate_ratio": validate / bare,
+        "startup_repeats": float(repeats),
     }
     print(
-        f"startup (medians of 5): python -c pass {bare * 1e3:.0f} ms; cavlc --help {help_ * 1e3:.0f} ms "
+        f"startup (medians of {repeats}): python -c pass {bare * 1e3:.0f} ms; cavlc --help {help_ * 1e3:.0f} ms "
         f"({fig['startup_help_ratio']:.1f}x); cavlc validate single.yaml {validate * 1e3:.0f} ms "
         f"({fig['startup_validate_ratio']:.1f}x)"
     )
@@ -708,6 +966,10 @@ def startup() -> Figures:
 
 def _lane_changes(run: Any) -> int:
     return int(sum(v or 0 for v in run.results.column("lane_changes").to_pylist()))
+
+
+def _run_feasible_share(run: Any) -> float:
+    return float(np.mean(run.results.column("feasible_within_wait").to_numpy(zero_copy_only=False)))
 
 
 def stop_fork_server() -> None:
@@ -725,71 +987,207 @@ def stop_fork_server() -> None:
         server._stop()
 
 
-def throughput(quick: bool) -> Figures:
-    """Lane changes per second per core on the quick fig7 sweep, 1 worker vs 2 workers.
+def _throughput_scenario(size: Size, backend: str | None = None) -> Scenario:
+    """The sweep of :func:`throughput`: the quick fig7 grid, ``size.throughput_samples`` samples per cell
+    (full 10, as the quick grid has them; ``--quick`` 5; ``--smoke`` 1, and only its first 2 speed means),
+    with ``backend`` if given (default options)."""
+    grid = quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml"))
+    assert grid.sweep is not None
+    means = next(a.values for a in grid.sweep.axes if a.field == "traffic.speed_mean")
+    base = with_reduced_grid(
+        grid, values={"traffic.speed_mean": means[: size.throughput_means]}, samples=size.throughput_samples
+    )
+    if backend is not None:
+        base = dataclasses.replace(base, solver=dataclasses.replace(base.solver, backend=backend, options=()))
+    return base
 
-    The two are alternated (1, 2, 1, 2) and the faster of each kept, so that
-    a burst of load from elsewhere (the machine may be shared) does not
-    decide the ratio. Each 2-worker sweep starts its worker processes from
-    scratch, as a ``cavlc sweep`` would (:func:`stop_fork_server`); a fifth
-    sweep, on 2 workers forked from the server the previous one left running
-    (what a process's later sweeps get, e.g. in ``cavlc calibrate``), is
-    reported apart. ``--quick``: the quick grid with 5 samples per cell.
+
+def _throughput_plan(size: Size, backend: str | None = None) -> SweepPlan:
+    return plan_sweep(_throughput_scenario(size, backend))
+
+
+def throughput(size: Size, baseline: Path | None) -> tuple[Figures, dict[str, Any]]:
+    """Lane changes per second per core on the quick fig7 sweep, 1 worker vs 2 workers, piqp vs daqp.
+
+    Per round: 1 worker, 2 workers, and 1 worker with ``solver.backend: daqp`` (rounds alternated, the
+    fastest of each kept), so that a burst of load from elsewhere (the machine may be shared) does not
+    decide a ratio. Each 2-worker sweep starts its worker processes from scratch, as a ``cavlc sweep``
+    would (:func:`stop_fork_server`); a last sweep, on 2 workers forked from the server the previous one
+    left running (what a process's later sweeps get, e.g. in ``cavlc calibrate``), is reported apart.
+    ``throughput_daqp_over_piqp`` = time(piqp) / time(daqp) on 1 worker (>= 1: the daqp sweep is no
+    slower). With ``baseline``: :func:`throughput_baseline` too.
     """
-    plan = _throughput_plan(quick)
-    times: dict[int, list[float]] = {1: [], 2: []}
-    n = 0
+    plan, daqp_plan = _throughput_plan(size), _throughput_plan(size, "daqp")
+    times: dict[str, list[float]] = {"1": [], "2": [], "daqp": []}
+    shares: dict[str, float] = {}
+    n = n_daqp = 0
     with tempfile.TemporaryDirectory() as tmp:
-        for k in range(2):
-            for workers in (1, 2):
-                if workers > 1:
+        for k in range(size.throughput_rounds):
+            for what in ("1", "2", "daqp"):
+                if what == "2":
                     stop_fork_server()
-                run = run_sweep(plan, Path(tmp) / f"w{workers}.{k}", workers=workers)
-                times[workers].append(run.wall_time_s)
-                n = _lane_changes(run)
+                run = run_sweep(
+                    daqp_plan if what == "daqp" else plan, Path(tmp) / f"w{what}.{k}", workers=2 if what == "2" else 1
+                )
+                times[what].append(run.wall_time_s)
+                if what == "daqp":
+                    n_daqp, shares["daqp"] = _lane_changes(run), _run_feasible_share(run)
+                else:
+                    n, shares["piqp"] = _lane_changes(run), _run_feasible_share(run)
         warm = run_sweep(plan, Path(tmp) / "w2.warm", workers=2).wall_time_s
-    one, two = min(times[1]), min(times[2])
+    one, two, daqp = min(times["1"]), min(times["2"]), min(times["daqp"])
     fig = {
         "throughput_samples": float(plan.n_samples),
         "throughput_lane_changes": float(n),
         "throughput_1_worker_s": one,
         "throughput_2_workers_s": two,
         "throughput_2_workers_warm_server_s": warm,
+        "throughput_daqp_1_worker_s": daqp,
         "lane_changes_per_s_per_core": n / one,
         "lane_changes_per_s_per_core_2_workers": n / two / 2,
+        "lane_changes_per_s_per_core_daqp": n_daqp / daqp,
         "worker_scaling_2": one / two,
         "worker_scaling_2_warm_server": one / warm,
+        "throughput_daqp_over_piqp": one / daqp,
+        "throughput_feasible_share_piqp": shares["piqp"],
+        "throughput_feasible_share_daqp": shares["daqp"],
     }
     print(
-        f"throughput: quick fig7 sweep, {plan.n_samples} samples, {n} lane changes (best of 2, alternated): "
-        f"1 worker {one:.1f} s ({fig['lane_changes_per_s_per_core']:.0f} lane changes/s/core), 2 workers {two:.1f} s "
-        f"({fig['lane_changes_per_s_per_core_2_workers']:.0f}/s/core); worker_scaling_2 "
-        f"{fig['worker_scaling_2']:.2f}x (ideal 2, {os.cpu_count()} CPUs); a later sweep in the same process "
-        f"(fork server up) {warm:.1f} s, {fig['worker_scaling_2_warm_server']:.2f}x"
+        f"throughput: quick fig7 sweep, {plan.n_samples} samples, {n} lane changes (best of "
+        f"{size.throughput_rounds}, alternated): 1 worker {one:.1f} s ({fig['lane_changes_per_s_per_core']:.0f} lane "
+        f"changes/s/core), 2 workers {two:.1f} s ({fig['lane_changes_per_s_per_core_2_workers']:.0f}/s/core); "
+        f"worker_scaling_2 {fig['worker_scaling_2']:.2f}x (ideal 2, {os.cpu_count()} CPUs); a later sweep in the "
+        f"same process (fork server up) {warm:.1f} s, {fig['worker_scaling_2_warm_server']:.2f}x; daqp on 1 worker "
+        f"{daqp:.1f} s: throughput_daqp_over_piqp {fig['throughput_daqp_over_piqp']:.2f}x (feasible shares piqp "
+        f"{shares['piqp']:.3f}, daqp {shares['daqp']:.3f})"
     )
-    return fig
+    details: dict[str, Any] = {"sweep_s": times, "warm_server_s": warm}
+    if baseline is not None:
+        base_fig, details["baseline"] = throughput_baseline(size, baseline)
+        fig.update(base_fig)
+    return fig, details
 
 
-def _throughput_plan(quick: bool) -> SweepPlan:
-    """The sweep of :func:`throughput`: the quick fig7 grid (``--quick``: 5 samples per cell instead of 10)."""
-    base = quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml"))
-    if quick:
-        base = with_reduced_grid(base, values={}, samples=5)
-    return plan_sweep(base)
+#: What ``cavlc sweep`` prints when done (this checkout's and older ones'): its own wall time of the sweep.
+_RAN = re.compile(r"ran (\d+) sample\(s\) in ([0-9.]+) s")
 
 
-def dask_scaling(quick: bool, one_worker_s: float) -> Figures:
+def throughput_baseline(size: Size, checkout: Path) -> tuple[Figures, dict[str, Any]]:
+    """:func:`throughput`'s sweep through ``python -m cavlc sweep SWEEP.yaml --out OUT -j N`` in a new process,
+    this checkout against ``checkout`` (another commit of cavlc), each with ``PYTHONPATH`` set to its
+    checkout (same interpreter, a neutral working directory), alternated A B A B per worker count; wall times
+    from outside the process. ``throughput_baseline_ratio_1_worker`` (``_2_workers``) = time(baseline) /
+    time(this) (>= 1: this checkout is no slower). SWEEP.yaml is the sweep's scenario as YAML
+    (:func:`cavlc.scenario.to_document`); both checkouts must accept it (``cavlc validate`` first), and each
+    must import its own cavlc (checked). The baseline's modules are compiled to bytecode first, as this
+    checkout's are (:func:`compile_bytecode`). Also ``cavlc sweep``'s own report of its time (``ran N
+    sample(s) in X s``: the sweep without the interpreter's start and the report), and both checkouts'
+    feasible shares (the same sweep, so the same up to model changes between the commits).
+    """
+    import compileall
+
+    import pyarrow.parquet as pq
+
+    from cavlc.scenario import to_document
+    from cavlc.scenario.yamlsource import dump_yaml
+
+    checkout = checkout.resolve()
+    if not (checkout / "cavlc" / "__init__.py").is_file():
+        raise RuntimeError(f"--baseline {checkout}: not a checkout of cavlc (no cavlc/__init__.py)")
+    compileall.compile_dir(str(checkout / "cavlc"), quiet=1)
+    scenario = _throughput_scenario(size)
+    sides = {"this": ROOT, "baseline": checkout}
+    envs = {side: {**os.environ, "PYTHONPATH": str(path)} for side, path in sides.items()}
+    walls: dict[tuple[str, int], list[float]] = {}
+    ran: dict[tuple[str, int], list[float]] = {}
+    shares: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        sweep = tmp / "sweep.yaml"
+        sweep.write_text(dump_yaml(to_document(scenario)))
+        if load_scenario(sweep) != scenario:
+            raise RuntimeError("the throughput sweep does not survive its YAML")
+        for side, path in sides.items():
+            found = subprocess.run(
+                [sys.executable, "-c", "import cavlc; print(cavlc.__file__)"],
+                env=envs[side],
+                cwd=tmp,
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.strip()
+            if not Path(found).resolve().is_relative_to(path):
+                raise RuntimeError(f"{side}: PYTHONPATH={path} imports cavlc from {found}")
+            check = subprocess.run(
+                [sys.executable, "-m", "cavlc", "validate", str(sweep)],
+                env=envs[side],
+                cwd=tmp,
+                capture_output=True,
+                text=True,
+            )
+            if check.returncode != 0:
+                raise RuntimeError(f"{side} ({path}) does not accept the sweep's YAML:\n{check.stdout}{check.stderr}")
+        for workers in (1, 2):
+            for k in range(size.baseline_rounds):
+                for side in sides:  # A B A B
+                    out = tmp / f"{side}.j{workers}.{k}"
+                    cmd = [sys.executable, "-m", "cavlc", "sweep", str(sweep), "--out", str(out), "-j", str(workers)]
+                    t0 = time.perf_counter()
+                    proc = subprocess.run(cmd, env=envs[side], cwd=tmp, capture_output=True, text=True)
+                    wall = time.perf_counter() - t0
+                    if proc.returncode != 0:
+                        raise RuntimeError(
+                            f"{side}: {' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}"
+                        )
+                    walls.setdefault((side, workers), []).append(wall)
+                    said = _RAN.search(proc.stdout + proc.stderr)
+                    if said is not None:
+                        ran.setdefault((side, workers), []).append(float(said.group(2)))
+                    table = pq.read_table(out / "results.parquet", columns=["feasible_within_wait"])
+                    shares[side] = float(np.mean(table.column(0).to_numpy(zero_copy_only=False)))
+    best = {key: min(v) for key, v in walls.items()}
+    fig: Figures = {
+        "throughput_baseline_feasible_share": shares["baseline"],
+        "throughput_this_feasible_share": shares["this"],
+    }
+    texts = []
+    for workers, label in ((1, "1_worker"), (2, "2_workers")):
+        a, b = best["this", workers], best["baseline", workers]
+        fig[f"throughput_this_cli_{label}_s"] = a
+        fig[f"throughput_baseline_cli_{label}_s"] = b
+        fig[f"throughput_baseline_ratio_{label}"] = b / a
+        text = f"{workers} worker(s): this {a:.2f} s, baseline {b:.2f} s, ratio {b / a:.2f}x"
+        if ran.get(("this", workers)) and ran.get(("baseline", workers)):
+            ra, rb = min(ran["this", workers]), min(ran["baseline", workers])
+            fig[f"throughput_baseline_sweep_ratio_{label}"] = rb / ra
+            text += f" (the sweep alone, as cavlc sweep reports it: {ra:.2f} s vs {rb:.2f} s, {rb / ra:.2f}x)"
+        texts.append(text)
+    print(
+        f"throughput against the baseline {checkout} (python -m cavlc sweep, {size.throughput_samples} samples a "
+        f"cell, best of {size.baseline_rounds} alternated, wall from outside): "
+        + "; ".join(texts)
+        + f"; feasible shares this {shares['this']:.3f}, baseline {shares['baseline']:.3f}"
+    )
+    details = {
+        "checkout": str(checkout),
+        "wall_s": {f"{side}_j{w}": v for (side, w), v in walls.items()},
+        "sweep_s": {f"{side}_j{w}": v for (side, w), v in ran.items()},
+    }
+    return fig, details
+
+
+def dask_scaling(size: Size, one_worker_s: float) -> Figures:
     """:func:`throughput`'s sweep through a Dask ``LocalCluster`` (2 worker processes, 1 thread each).
 
     ``run_sweep(..., scheduler=address)``, the project's Dask executor, best of
-    2 runs; ``dask_scaling_2`` = :func:`throughput`'s in-process time (same
+    ``size.dask_runs`` runs; ``dask_scaling_2`` = :func:`throughput`'s in-process time (same
     run, same sweep) over the Dask time. The cluster's start-up (scheduler,
     nannies, workers, and each worker importing cavlc's worker module) is
     timed apart and not counted.
     """
     from distributed import Client, LocalCluster
 
-    plan = _throughput_plan(quick)
+    plan = _throughput_plan(size)
     t0 = time.perf_counter()
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None)
     try:
@@ -798,7 +1196,7 @@ def dask_scaling(quick: bool, one_worker_s: float) -> Figures:
         startup_s = time.perf_counter() - t0
         times = []
         with tempfile.TemporaryDirectory() as tmp:
-            for k in range(2):
+            for k in range(size.dask_runs):
                 run = run_sweep(plan, Path(tmp) / f"dask.{k}", scheduler=cluster.scheduler_address)
                 times.append(run.wall_time_s)
     finally:
@@ -812,7 +1210,7 @@ def dask_scaling(quick: bool, one_worker_s: float) -> Figures:
     }
     print(
         f"dask: LocalCluster (2 processes x 1 thread, 127.0.0.1) started in {startup_s:.1f} s (not counted); "
-        f"{plan.n_samples} samples in {best:.1f} s (best of 2; first {times[0]:.1f} s): dask_scaling_2 "
+        f"{plan.n_samples} samples in {best:.1f} s (best of {len(times)}; first {times[0]:.1f} s): dask_scaling_2 "
         f"{fig['dask_scaling_2']:.2f}x against 1 worker in process ({one_worker_s:.1f} s)"
     )
     return fig
@@ -882,8 +1280,9 @@ def _measure_sweep_memory(args: dict[str, Any]) -> dict[str, float]:
     return {k: float(v) for k, v in found.items()}
 
 
-def memory(quick: bool) -> Figures:
-    """Peak RSS of a sweep of N samples against one of N/10 (each in a fresh interpreter, 2 worker processes).
+def memory(size: Size) -> Figures:
+    """Peak RSS of a sweep of N samples against one of N/10 (each in a fresh interpreter, 2 worker processes;
+    ``--smoke``: 1, in process).
 
     The driver's peak (``VmHWM`` of the process that runs ``run_sweep``:
     where results would pile up if they did not stream to disk) gives
@@ -893,17 +1292,19 @@ def memory(quick: bool) -> Figures:
     cell (1,000 and 10,000). ``--quick``: 200 and 2,000 samples of the same
     sweep cut to one simulated step (``timing.max_time`` 0.2 s), so that a
     sample costs little; the rows (what could pile up) have the same columns.
+    ``--smoke``: 36 and 360 one-step samples (3 x 3 cells), in process.
     """
-    small, large = (2, 20) if quick else (10, 100)
+    small, large = size.memory_samples
+    one_step = size.memory_max_time_s is not None
     runs: dict[int, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for samples in (small, large):
             args = {
                 "scenario": str(SCENARIOS / "fig7_feasibility.yaml"),
-                "max_time_s": 0.2 if quick else None,
-                "values_per_axis": 5,
+                "max_time_s": size.memory_max_time_s,
+                "values_per_axis": size.memory_values,
                 "samples": samples,
-                "workers": 2,
+                "workers": size.memory_workers,
                 "out": str(Path(tmp) / f"m{samples}"),
             }
             runs[samples] = _measure_sweep_memory(args)
@@ -919,10 +1320,11 @@ def memory(quick: bool) -> Figures:
         "memory_ratio_10k_over_1k": b["driver_peak_kb"] / a["driver_peak_kb"],
         "memory_tree_ratio_10k_over_1k": b["tree_peak_kb"] / a["tree_peak_kb"] if a["tree_peak_kb"] else math.nan,
     }
-    what = "one-step samples" if quick else "fig7 samples"
+    what = "one-step samples" if one_step else "fig7 samples"
     print(
-        f"memory: {na} vs {nb} {what} ({'quick: stands for 1k vs 10k' if quick else 'full'}), 2 workers, fresh "
-        f"interpreters: driver peak {fig['memory_driver_peak_mb_small']:.0f} -> "
+        f"memory: {na} vs {nb} {what} ({f'{size.name}: stands for 1k vs 10k' if one_step else 'full'}), "
+        f"{size.memory_workers} worker(s), "
+        f"fresh interpreters: driver peak {fig['memory_driver_peak_mb_small']:.0f} -> "
         f"{fig['memory_driver_peak_mb_large']:.0f} MB, memory_ratio_10k_over_1k "
         f"{fig['memory_ratio_10k_over_1k']:.2f}x; "
         f"process tree {fig['memory_tree_peak_mb_small']:.0f} -> {fig['memory_tree_peak_mb_large']:.0f} MB "
@@ -959,21 +1361,22 @@ def _timed_run(s: Scenario) -> tuple[float, Any]:
     return time.perf_counter() - t0, result
 
 
-def scaling(quick: bool) -> tuple[Figures, dict[str, Any]]:
+def scaling(size: Size) -> tuple[Figures, dict[str, Any]]:
     """Time per closed-loop step against ``Np``, and time per lane change against the sequence's length.
 
-    Horizon: ``bilane`` and fig7 samples (quick: 3, full: 12) with ``Np`` = 5,
+    Horizon: ``bilane`` (smoke: ``single``) and fig7 samples (smoke: none, quick: 3, full: 12) with ``Np`` = 5,
     10, 20, 40 and ``Nc = Np - 1``; per ``Np`` the wall time of every run over
-    their steps, rounds alternated over ``Np`` (quick 1 round, full 3) and the
+    their steps, rounds alternated over ``Np`` (smoke and quick 1 round, full 3) and the
     best kept. Sequences: ``bilane`` stretched to 1, 2, 4, 6 lane changes
-    (seeds: quick 2, full 6), time over the lane changes attempted (a failed
+    (seeds: smoke 1, quick 2, full 6), time over the lane changes attempted (a failed
     lane change ends its sequence). Ratios to ``Np = 10`` and to 1 lane change.
     """
     plan = plan_sweep(quick_grid(load_scenario(SCENARIOS / "fig7_feasibility.yaml")))
-    n_samples, rounds, seeds = (3, 1, 2) if quick else (12, 3, 6)
-    stride = plan.n_samples // n_samples
-    base = [load_scenario(SCENARIOS / "bilane.yaml")]
-    base += [sample_scenario(plan, plan.spec(i)) for i in range(stride // 2, plan.n_samples, stride)][:n_samples]
+    n_samples, rounds, seeds = size.scaling_samples, size.scaling_rounds, size.scaling_seeds
+    base = [load_scenario(SCENARIOS / f"{size.scaling_first}.yaml")]
+    if n_samples:
+        stride = plan.n_samples // n_samples
+        base += [sample_scenario(plan, plan.spec(i)) for i in range(stride // 2, plan.n_samples, stride)][:n_samples]
     horizons = (5, 10, 20, 40)
     run_scenario(with_horizon(base[0], 40))  # warm-up
     per_step: dict[int, list[float]] = {n: [] for n in horizons}
@@ -993,7 +1396,8 @@ def scaling(quick: bool) -> tuple[Figures, dict[str, Any]]:
         fig[f"step_time_np{Np}_us"] = best[Np] * 1e6
         fig[f"step_time_np{Np}_over_np10"] = best[Np] / best[10]
     print(
-        f"scaling, horizon: {len(base)} runs (bilane + {len(base) - 1} fig7 samples), Nc = Np - 1, best of {rounds}: "
+        f"scaling, horizon: {len(base)} runs ({size.scaling_first} + {len(base) - 1} fig7 samples), Nc = Np - 1, "
+        f"best of {rounds}: "
         + ", ".join(
             f"Np={n} {best[n] * 1e6:.0f} us/step ({steps[n]} steps, {best[n] / best[10]:.2f}x)" for n in horizons
         )
@@ -1046,15 +1450,15 @@ def _recording_module() -> ModuleType:
     return _benchmark_module("recording")
 
 
-def recording_ratio(repeats: int) -> tuple[Figures, dict[str, Any]]:
-    """``benchmarks/recording.py``'s four runs: the worst with/without ratio."""
+def recording_ratio(repeats: int, n_runs: int = 4) -> tuple[Figures, dict[str, Any]]:
+    """``benchmarks/recording.py``'s four runs (the first ``n_runs`` of them): the worst with/without ratio."""
     rec = _recording_module()
     cases = [
         load_scenario(SCENARIOS / "single.yaml"),
         load_scenario(SCENARIOS / "bilane.yaml"),
         rec.six_lane_changes(),
         rec.dense(),
-    ]
+    ][:n_runs]
     runs: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         rec.recorded(cases[0], Path(tmp) / "warmup.rrd")  # imports rerun
@@ -1087,13 +1491,15 @@ def _feasible_share(rows: list[Any]) -> float:
     return sum(bool(r["feasible_within_wait"]) for r in rows) / max(len(rows), 1)
 
 
-def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
-    """The full fig7 sweep with the default solver and with :data:`FASTEST_ACCURATE`.
+def fig7_full_seconds(stride: int | None, scaling_2: float | None) -> Figures:
+    """The full fig7 sweep with the default solver and with :data:`FASTEST_ACCURATE` (both batched, as
+    every backend runs: ``fig7_full_seconds_daqp`` is how far the fastest accurate backend takes the full
+    Figure 7 sweep).
 
-    Full mode: both measured with the default workers, and the default solver's
+    Full mode (``stride`` None): both measured with the default workers, and the default solver's
     sweep also on one worker (``worker_scaling_2_fig7_full``: the 2-worker
-    scaling of a study-sized sweep, whose fixed costs are a small share). ``--quick``: every
-    48th sample run in process with each backend; the 1-core time
+    scaling of a study-sized sweep, whose fixed costs are a small share). ``--quick`` (``--smoke``): every
+    48th (240th) sample run in process with each backend, as one batch of a worker; the 1-core time
     extrapolated to the whole plan, and divided by ``worker_scaling_2`` for
     the default 2 workers (``fig7_full_seconds``).
     """
@@ -1109,11 +1515,10 @@ def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
     for backend in backends:
         name = "" if backend is None else f"_{backend}"
         bplan = _fig7_plan(backend)
-        if quick:
-            stride = 48
+        if stride is not None:
             specs = [bplan.spec(i) for i in range(0, bplan.n_samples, stride)]
             t0 = time.perf_counter()
-            rows = run_batch(bplan, specs)
+            rows = run_sample_batch(bplan, specs)  # batched, as a worker runs a batch
             one = (time.perf_counter() - t0) * bplan.n_samples / len(specs)
             fig[f"fig7_full_seconds{name}_1_core"] = one
             fig["fig7_full_measured_samples"] = float(len(specs))
@@ -1127,7 +1532,7 @@ def fig7_full_seconds(quick: bool, scaling_2: float | None) -> Figures:
             with tempfile.TemporaryDirectory() as tmp:
                 run = run_sweep(bplan, Path(tmp) / "fig7")
                 # read while the directory exists (SweepRun.results reads the file when asked)
-                shares[backend or "piqp"] = float(np.mean(run.results.column("feasible_within_wait").to_numpy()))
+                shares[backend or "piqp"] = _run_feasible_share(run)
             total = run.wall_time_s
             how = f"measured, {run.executor}: {total:.0f} s"
             if backend is None:  # the study-sized sweep on one worker too: scaling where fixed costs are small
@@ -1175,7 +1580,11 @@ def compile_bytecode() -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer runs and repeats; fig7 full extrapolated")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="fewer runs and repeats; fig7 full extrapolated")
+    mode.add_argument(
+        "--smoke", action="store_true", help="every section on a tiny workload (the smoke test's; figures say little)"
+    )
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the figures as JSON")
     parser.add_argument(
         "--only",
@@ -1183,59 +1592,72 @@ def main() -> None:
         metavar="NAMES",
         help="comma-separated subset of: " + ",".join(BENCHMARKS),
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="a checkout of another commit of cavlc: throughput also runs its `cavlc sweep` against this one's",
+    )
     args = parser.parse_args()
     only = [name.strip() for name in args.only.split(",") if name.strip()]
     unknown = sorted(set(only) - set(BENCHMARKS))
     if unknown:
         parser.error(f"--only: expected names among {', '.join(BENCHMARKS)}, found {', '.join(unknown)}")
+    if args.baseline is not None and not args.baseline.is_dir():
+        parser.error(f"--baseline: expected a directory, found {args.baseline}")
+    size = SIZES["smoke" if args.smoke else "quick" if args.quick else "full"]
     t0 = time.perf_counter()
     load_before = os.getloadavg()[0]
     figures: Figures = {}
     details: dict[str, Any] = {}
 
     sections: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     details["section_wall_s"] = sections
+    details["section_cpu_s"] = cpu  # this process's CPU time (its children's not included)
     details["bytecode"] = compile_bytecode()
 
-    def section(name: str, t_start: float) -> None:
+    def section(name: str, t_start: float, cpu_start: float) -> None:
         sections[name] = time.perf_counter() - t_start
+        cpu[name] = time.process_time() - cpu_start
 
     def timed(name: str, work: Callable[[], Figures | tuple[Figures, Any]]) -> None:
         """Run one benchmark: its figures, its details (if it returns some) and its wall time."""
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = work()
         fig, extra = out if isinstance(out, tuple) else (out, None)
         figures.update(fig)
         if extra is not None:
             details[name] = extra
-        section(name, t)
+        section(name, t, c)
 
     def dask_against_one_worker() -> Figures:
         one = figures.get("throughput_1_worker_s")
         if one is None:  # without throughput(): its in-process baseline, once
             with tempfile.TemporaryDirectory() as tmp:
-                one = run_sweep(_throughput_plan(args.quick), Path(tmp) / "w1", workers=1).wall_time_s
-        return dask_scaling(args.quick, one)
+                one = run_sweep(_throughput_plan(size), Path(tmp) / "w1", workers=1).wall_time_s
+        return dask_scaling(size, one)
 
     if "overhead" in only or "solvers" in only:
-        t = time.perf_counter()
-        cases = closed_loop_cases(args.quick)
-        fig, qps = overhead_ratio(cases)
+        t, c = time.perf_counter(), time.process_time()
+        cases = closed_loop_cases(size)
+        fig, recorded, calls = overhead_ratio(cases)
         figures.update(fig)
-        figures.update(overhead_floor(qps, fig["overhead_loop_us_per_qp"]))
-        figures.update(overhead_lockstep_floor(cases))
-        section("overhead", t)
+        figures.update(overhead_engine_floor(calls))
+        figures.update(overhead_boundary(recorded, fig["overhead_ratio"]))
+        section("overhead", t, c)
         if "solvers" in only:
-            timed("solvers", lambda: solvers(qps[::4] if args.quick else qps))
+            timed("solvers", lambda: solvers(recorded, size.solver_stride))
     steps: dict[str, Callable[[], Figures | tuple[Figures, Any]]] = {
-        "cvxpy": lambda: cvxpy_speedup(args.quick),
-        "startup": startup,
-        "throughput": lambda: throughput(args.quick),
+        "cvxpy": lambda: cvxpy_speedup(size),
+        "startup": lambda: startup(size.startup_repeats),
+        "throughput": lambda: throughput(size, args.baseline),
         "dask": dask_against_one_worker,
-        "memory": lambda: memory(args.quick),
-        "scaling": lambda: scaling(args.quick),
-        "recording": lambda: recording_ratio(3 if args.quick else 15),
-        "fig7": lambda: fig7_full_seconds(args.quick, figures.get("worker_scaling_2")),
+        "memory": lambda: memory(size),
+        "scaling": lambda: scaling(size),
+        "recording": lambda: recording_ratio(size.recording_repeats, size.recording_runs),
+        "fig7": lambda: fig7_full_seconds(size.fig7_stride, figures.get("worker_scaling_2")),
     }
     for name, work in steps.items():  # in the order of BENCHMARKS
         if name in only:
@@ -1243,8 +1665,8 @@ def main() -> None:
 
     figures["benchmark_wall_s"] = time.perf_counter() - t0
     print(
-        f"benchmark wall time {figures['benchmark_wall_s']:.0f} s ({'quick' if args.quick else 'full'}; "
-        + ", ".join(f"{k} {v:.0f} s" for k, v in sections.items())
+        f"benchmark wall time {figures['benchmark_wall_s']:.0f} s ({size.name}; "
+        + ", ".join(f"{k} {v:.1f} s" for k, v in sections.items())
         + f"; load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after)"
     )
     bad = sorted(k for k, v in figures.items() if not math.isfinite(v))
@@ -1252,8 +1674,11 @@ def main() -> None:
         print(f"not finite: {bad}")
     if args.json is not None:
         doc = {
+            "mode": size.name,
             "quick": args.quick,
+            "smoke": args.smoke,
             "only": only,
+            "baseline": None if args.baseline is None else str(args.baseline.resolve()),
             "cpus": os.cpu_count(),
             "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
             "figures": figures,
