@@ -87,8 +87,11 @@ from cavlc.core.records import (
 )
 from cavlc.core.traffic import SpeedDraw, draw_speeds, place_chdvs
 
-#: Most runs stepped together (the per-step array work is shared by more runs the wider the batch).
-DEFAULT_WIDTH = 256
+#: Most runs stepped together. A step's array work is shared by more runs the wider the batch, and
+#: outweighs the solvers' larger working set: on the benchmark's 641 runs, overhead over PIQP's own time
+#: 1.61-1.63x at 128, 1.50-1.52x at 256, 1.47-1.49x at 512, 1.43x at 1024 (one batch); peak memory
+#: 139, 192 and 218 MB at 256, 512 and 1024 (measured here, alternated).
+DEFAULT_WIDTH = 1024
 #: The fields of a scenario that may differ between the runs of one batch: each run reads its own.
 #: Runs that differ in any other field (a new section too) go to different batches (:func:`batch_key`).
 PER_RUN_FIELDS: tuple[str, ...] = ("name", "description", "traffic", "cav", "lane_changes", "cooperation", "sweep")

@@ -111,7 +111,7 @@ def default_workers() -> int:
 
 def batch_sizes(n: int, workers: int) -> list[int]:
     """``n`` samples cut into equal batches (sizes differ by at most 1): 2 per worker, or more of
-    them, still a multiple of ``workers``, where a batch would exceed ``DEFAULT_WIDTH`` (256) samples.
+    them, still a multiple of ``workers``, where a batch would exceed ``DEFAULT_WIDTH`` (1024) samples.
 
     A batch's runs step together (:func:`cavlc.core.loop.run_batch`): besides its cost per sample it
     has a fixed cost (its steps' array work, stepped until its slowest run ends; about 50 ms for the
