@@ -127,6 +127,7 @@ def run(
         raise typer.Exit(EXIT_BAD_INPUT)
     try:
         scenario = load_scenario(scenario_file)
+        _runnable(scenario, scenario_file)
     except ScenarioError as exc:
         for d in exc.diagnostics:
             typer.echo(d.format(), err=True)
@@ -221,8 +222,19 @@ def _load_sweep(sweep_file: Path) -> Scenario:
 
     with _sweep_errors(where=sweep_file):
         scenario = load_scenario(sweep_file)
+        _runnable(scenario, sweep_file)
         plan_sweep(scenario)
     return scenario
+
+
+def _runnable(scenario: Scenario, path: Path) -> None:
+    """A valid scenario that this machine cannot run (its QP backend is not installed) is bad input."""
+    from cavlc.scenario import environment_problems
+    from cavlc.scenario.yamlsource import read_source
+
+    problems = environment_problems(scenario, read_source(path))
+    if problems:
+        raise ScenarioError(problems)
 
 
 WorkersOption = Annotated[

@@ -8,7 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from cavlc.cli import app
 from cavlc.core.records import TRACE_COLUMNS
 from cavlc.outputs.tracefile import read_trace, write_trace
 
@@ -126,3 +128,20 @@ def test_check_rejects_a_file_that_is_not_a_trace(tmp_path: Path) -> None:
     out = cavlc(tmp_path, "check", str(path))
     assert out.returncode == 2
     assert "Traceback" not in out.stderr and "x.csv:1:1" in out.stderr
+
+
+def test_a_backend_that_is_not_installed_is_bad_input(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A valid scenario whose QP backend this machine lacks: run and sweep exit 2 with file:line, nothing written."""
+    from cavlc.scenario import checks
+
+    monkeypatch.setitem(checks.BACKEND_MODULES, "ecos", "cavlc_no_such_module")
+    path = tmp_path / "ecos.yaml"
+    path.write_text("name: t\nsolver: {backend: ecos}\nlane_changes:\n  - target_lane: 1\nsweep: {samples: 2}\n")
+    runner = CliRunner()
+    for args in (["run", str(path), "--no-record"], ["sweep", str(path), "--out", str(tmp_path / "out"), "-j", "1"]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, result.output
+        assert f"{path}:2:19: error: solver.backend: expected an installed QP backend" in result.output
+        assert "found 'ecos'" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()
+    assert runner.invoke(app, ["validate", str(path)]).exit_code == 0  # the document itself is valid

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from cavlc.scenario.checks import check_semantics as check_semantics
+    from cavlc.scenario.checks import environment_problems as environment_problems
     from cavlc.scenario.loader import load_scenario as load_scenario
     from cavlc.scenario.loader import load_source as load_source
     from cavlc.scenario.loader import solver_options as solver_options
@@ -31,6 +32,7 @@ _LAZY = {
     "solver_options": "cavlc.scenario.loader",
     "to_document": "cavlc.scenario.loader",
     "check_semantics": "cavlc.scenario.checks",
+    "environment_problems": "cavlc.scenario.checks",
 }
 
 __all__ = sorted(_LAZY)

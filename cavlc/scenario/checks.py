@@ -7,6 +7,7 @@ field it concerns; :func:`check_semantics` returns all of them at once.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import itertools
 from typing import Any
 
@@ -208,3 +209,33 @@ def _check_sweep(s: config.Scenario, source: Source, bad: Any) -> None:
 
 
 # --------------------------------------------------------------------------- dumping
+
+
+#: The Python module each QP backend of the schema needs (qpsolvers' backends, and the two cavlc calls itself).
+BACKEND_MODULES = {
+    "piqp": "piqp",
+    "daqp": "daqp",
+    "osqp": "osqp",
+    "proxqp": "proxsuite",
+    "quadprog": "quadprog",
+    "clarabel": "clarabel",
+    "cvxopt": "cvxopt",
+    "highs": "highspy",
+    "ecos": "ecos",
+    "scs": "scs",
+    "qpalm": "qpalm",
+}
+
+
+def environment_problems(s: config.Scenario, source: Source) -> list[Diagnostic]:
+    """What keeps a valid scenario from running on this machine: its QP backend is not installed.
+
+    Not part of :func:`check_semantics` (a document's validity does not depend on the machine); the
+    commands that run a scenario ask for it. Found without importing the backend, so it stays quick.
+    """
+    module = BACKEND_MODULES.get(s.solver.backend)
+    if module is None or importlib.util.find_spec(module) is not None:
+        return []
+    installed = [b for b, m in BACKEND_MODULES.items() if importlib.util.find_spec(m) is not None]
+    expected = f"an installed QP backend ({', '.join(installed)})"
+    return [source.diagnostic(("solver", "backend"), expected, repr(s.solver.backend), hint=f"pip install {module}")]
