@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import get_args
 
 import numpy as np
 import pytest
@@ -26,19 +27,11 @@ from cavlc.core.config import (
 )
 from cavlc.core.loop import run_scenario
 from cavlc.core.qp import Attempts, NativePiqp, QPGroup, QPStatus, make_backend
-from cavlc.core.records import TRACE_COLUMNS, Event, StepRecord
+from cavlc.core.records import TRACE_COLUMNS, Event, EventKind, StepRecord
 from cavlc.core.safety import check_trace
 
-KINDS = {
-    "feasible",
-    "waiting",
-    "infeasible_start",
-    "lane_change_started",
-    "completed",
-    "aborted",
-    "solver_failure",
-    "fallback",
-}
+#: the event kinds a run may tell (the runtime values must stay within the declared ones)
+KINDS = set(get_args(EventKind))
 
 
 def run_checked(sc: Scenario):  # type: ignore[no-untyped-def]
