@@ -68,11 +68,6 @@ class Solutions:
             self.notes.pop(r, None)
         self.notes.update({int(rows[r]): n for r, n in other.notes.items()})
 
-    def add_effort(self, other: Solutions) -> None:
-        """Count ``other``'s QPs (same rows) as spent on these solutions too."""
-        for name in ("solved", "failed", "iterations", "seconds"):
-            setattr(self, name, getattr(self, name) + getattr(other, name))
-
     @staticmethod
     def concat(parts: list[Solutions]) -> Solutions:
         if len(parts) == 1:

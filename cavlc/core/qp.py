@@ -69,16 +69,12 @@ class QPStructure:
     """What every QP of a group shares: ``P`` (n, n) and ``G`` (m, n), read-only.
 
     Structures with equal ``key`` have equal matrices. A backend keeps its
-    set-ups per structure object (made once per key by the MPC). ``check``
-    is ``[G; -I; I]``: ``check z <= [h; -lb; ub]`` is every constraint of a
-    QP, what :func:`solve_group` checks a solution against.
+    set-ups per structure object (made once per key by the MPC).
     """
 
     key: Hashable
     P: FloatArray
     G: FloatArray
-    check: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
-    _bounds: dict[tuple[int, int], tuple[FloatArray, FloatArray, FloatArray]] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -87,17 +83,6 @@ class QPStructure:
     @property
     def m(self) -> int:
         return int(self.G.shape[0])
-
-    def lower_upper(self, lb: FloatArray, ub: FloatArray) -> FloatArray:
-        """``[-lb; ub]``, the right-hand side of ``check``'s bound rows (kept for read-only bounds)."""
-        key = (id(lb), id(ub))
-        got = self._bounds.get(key)
-        if got is not None and got[0] is lb and got[1] is ub:
-            return got[2]
-        both = np.concatenate([-lb, ub])
-        if all(a.flags.owndata and not a.flags.writeable for a in (lb, ub)) and len(self._bounds) < 64:
-            self._bounds[key] = (lb, ub, both)
-        return both
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,10 +309,8 @@ def structure(key: Hashable, P: FloatArray, G: FloatArray) -> QPStructure:
         raise ValueError(f"P must be (n, n) and G (m, n), got {P.shape} and {G.shape}")
     if not (np.isfinite(P).all() and np.isfinite(G).all()):
         raise ValueError("P and G must be finite")
-    check = np.vstack([G, -np.eye(n), np.eye(n)])
-    for a in (P, G, check):
-        a.flags.writeable = False
-    return QPStructure(key, P, G, check)
+    P.flags.writeable = G.flags.writeable = False
+    return QPStructure(key, P, G)
 
 
 # ---- backends ---------------------------------------------------------------------------------------------------

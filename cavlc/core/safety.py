@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -55,9 +55,6 @@ class SafetyReport:
     @property
     def ok(self) -> bool:
         return not self.violations
-
-    def as_dicts(self) -> list[dict[str, object]]:
-        return [asdict(v) for v in self.violations]
 
     def of_kind(self, kind: str) -> tuple[Violation, ...]:
         return tuple(v for v in self.violations if v.kind == kind)
