@@ -222,12 +222,25 @@ class Headway:
 
 @dataclass(frozen=True)
 class Traffic:
-    """Generation of initial states: speeds ~ N(mean, std) (assumption 5)."""
+    """Generation of initial states: speeds ~ N(mean, std) (assumption 5), gaps by ``generator``.
+
+    ``generator``: ``"independent"`` places each vehicle at the headway of its own speed, whatever
+    its leader's speed (the first release's draw, kept for its published numbers; *unsafe*: a
+    follower can start on a collision course that no braking avoids); ``"safe_following"`` keeps
+    the same speeds and headway, and widens a gap where needed so that every same-lane pair can
+    avoid contact by braking at ``limits.d_max`` while its leader holds speed, at an effective
+    time gap (bumper gap over the follower's speed) of at least ``min_time_gap``
+    (``docs/model.md`` 3.16).
+    """
 
     speed_mean_mps: float = 29.0576  # 65 mph [m/s]
     speed_std_mps: float = 1.34112  # 3 mph [m/s]
     headway: Headway = field(default_factory=Headway)
     seed: int = 0
+    generator: Literal["independent", "safe_following"] = "independent"
+    # [s] safe_following's floor on the bumper gap over the follower's speed; SUMO's SSM device flags
+    # a time gap under 0.5 s (TGAP), ISO 15622 asks ACC for at least 0.8 s
+    min_time_gap_s: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,19 @@ stay paired).
 Positions. A lane change's CHDVs are placed when that lane change begins,
 relative to the TCAV's position at that moment: the gap centre between FHDV1
 and PHDV1 is at ``x_TCAV - cav.offset_m`` (the same offset for every lane
-change); bumper-to-bumper spacing from the *follower's* speed
-(``traffic.headway``): PHDV1 - FHDV1 = L + g(v_FHDV1), FHDV1 - FHDV2 =
-L + g(v_FHDV2), PHDV2 - PHDV1 = L + g(v_PHDV1), centre to centre, with
-g(v) = standstill + time_gap * v (``time_gap``) or standstill (``constant``).
+change); each same-lane pair (follower behind leader: FHDV2-FHDV1,
+FHDV1-PHDV1 across the TCAV's gap, PHDV1-PHDV2) is ``L + gap`` apart, centre
+to centre (:func:`following_gap_m`). The headway (``traffic.headway``, from
+the *follower's* speed) is g(v) = standstill + time_gap * v (``time_gap``) or
+standstill (``constant``). With ``traffic.generator = "independent"`` the gap
+is g(v_follower) alone, whatever the leader's speed: a follower several m/s
+faster than a leader close ahead can start on a collision course that no
+braking avoids (unsafe; the first release's numbers). With
+``"safe_following"`` the gap is also at least ``min_time_gap * v_follower``
+and at least ``standstill + dv^2 / (2 |d_max|)`` for a follower closing at
+``dv``: braking at ``limits.d_max`` while its leader holds speed, it matches
+the leader's speed with the standstill gap left (the kinematic criterion; the
+speeds themselves, and so their statistics, are the same draw).
 The TCAV arrives from a lane change faster than it started (it accelerated
 by a_max^L during the manoeuvre). ``controller.later_lane_speeds`` decides
 what a later lane's speeds are relative to: ``"tcav"`` (default) shifts the
@@ -32,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cavlc.core.config import ROLES, CooperationProfile, Headway, Scenario
+from cavlc.core.config import ROLES, CooperationProfile, Headway, Scenario, Traffic
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,16 @@ def bumper_gap_m(headway: Headway, follower_speed_mps: float) -> float:
     return headway.standstill_m + headway.time_gap_s * max(follower_speed_mps, 0.0)
 
 
+def following_gap_m(traffic: Traffic, d_max_mps2: float, follower_mps: float, leader_mps: float) -> float:
+    """Bumper-to-bumper gap [m] of a follower behind its leader at the start (module docstring)."""
+    gap = bumper_gap_m(traffic.headway, follower_mps)
+    if traffic.generator == "safe_following":
+        closing = max(follower_mps - leader_mps, 0.0)
+        braking = traffic.headway.standstill_m + closing**2 / (2.0 * abs(d_max_mps2))
+        gap = max(gap, traffic.min_time_gap_s * max(follower_mps, 0.0), braking)
+    return gap
+
+
 def draw_speeds(scenario: Scenario) -> SpeedDraw:
     """All random speeds of a run, in the fixed order documented above."""
     tr = scenario.traffic
@@ -89,16 +108,19 @@ def place_chdvs(
     shift = 0.0 if speed_reference_mps is None else speed_reference_mps - scenario.traffic.speed_mean_mps
     lc = scenario.lane_changes[index]
     L = scenario.vehicle.length_m
-    hw = scenario.traffic.headway
     v: dict[str, float] = {}
     for role, drawn in zip(ROLES, speeds.chdvs_mps[index], strict=True):
         given = lc.chdv(role).speed_mps
         v[role] = max(drawn + shift, 0.0) if given is None else given
+
+    def spacing(follower: str, leader: str) -> float:
+        return L + following_gap_m(scenario.traffic, scenario.limits.d_max_mps2, v[follower], v[leader])
+
     centre = tcav_x_m - scenario.cav.offset_m
-    span = L + bumper_gap_m(hw, v["FHDV1"])
+    span = spacing("FHDV1", "PHDV1")
     x = {"FHDV1": centre - 0.5 * span, "PHDV1": centre + 0.5 * span}
-    x["FHDV2"] = x["FHDV1"] - (L + bumper_gap_m(hw, v["FHDV2"]))
-    x["PHDV2"] = x["PHDV1"] + (L + bumper_gap_m(hw, v["PHDV1"]))
+    x["FHDV2"] = x["FHDV1"] - spacing("FHDV2", "FHDV1")
+    x["PHDV2"] = x["PHDV1"] + spacing("PHDV1", "PHDV2")
     out: dict[str, ChdvInit] = {}
     for role in ROLES:
         c = lc.chdv(role)

@@ -9,10 +9,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from cavlc.core import config
 from cavlc.core.config import ROLES
 from cavlc.core.records import RunResult
 from cavlc.core.safety import SafetyReport
+from cavlc.core.traffic import draw_speeds
 
 #: Trace metadata keys (SI) -> how to read them from / put them into a scenario.
 TRACE_META_FIELDS = ("vehicle_length_m", "vehicle_width_m", "buffer_radius_m", "lane_width_m", "l1_m", "l2_m", "step_s")
@@ -89,6 +92,7 @@ def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyRep
     return {
         "scenario": result.scenario_name,
         "completed": result.completed,
+        "traffic": traffic_summary(scenario),
         "steps": result.steps,
         "end_t_s": result.end_t_s,
         "lane_changes": lanes,
@@ -119,6 +123,23 @@ def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyRep
                 for v in safety.violations
             ],
         },
+    }
+
+
+def traffic_summary(scenario: config.Scenario) -> dict[str, Any]:
+    """The initial speeds drawn (those no scenario field sets) beside the requested statistics [m/s]."""
+    speeds = draw_speeds(scenario)
+    drawn = [] if scenario.cav.speed_mps is not None else [speeds.tcav_mps]
+    for lc, row in zip(scenario.lane_changes, speeds.chdvs_mps, strict=True):
+        drawn += [v for role, v in zip(config.ROLES, row, strict=True) if lc.chdv(role).speed_mps is None]
+    tr = scenario.traffic
+    return {
+        "generator": tr.generator,
+        "speed_mean_requested_mps": tr.speed_mean_mps,
+        "speed_std_requested_mps": tr.speed_std_mps,
+        "speeds_drawn": len(drawn),
+        "speed_mean_drawn_mps": float(np.mean(drawn)) if drawn else None,
+        "speed_std_drawn_mps": float(np.std(drawn, ddof=1)) if len(drawn) > 1 else None,
     }
 
 
@@ -166,6 +187,12 @@ def summary_table(summary: dict[str, Any]) -> str:
     lines = [f"scenario {summary['scenario']}: {summary['steps']} steps, {summary['end_t_s']:.2f} s simulated"]
     lines.append("  ".join(h.rjust(w) for h, w in zip(headers, widths, strict=True)))
     lines.extend("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows)
+    tr = summary["traffic"]
+    lines.append(
+        f"traffic ({tr['generator']}): {tr['speeds_drawn']} speeds drawn, mean {_cell(tr['speed_mean_drawn_mps'])} "
+        f"m/s (requested {tr['speed_mean_requested_mps']:.2f}), std {_cell(tr['speed_std_drawn_mps'])} m/s "
+        f"(requested {tr['speed_std_requested_mps']:.2f})"
+    )
     safety = summary["safety"]
     lines.append(f"safety check: {'ok' if safety['ok'] else 'VIOLATIONS'}: {safety['summary']}")
     return "\n".join(lines)

@@ -89,6 +89,8 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
         bad(("traffic", "seed"), "an integer >= 0", str(tr.seed))
     if tr.headway.time_gap_s < 0:
         bad(("traffic", "headway", "time_gap"), "a value >= 0", f"{tr.headway.time_gap_s:g} s")
+    if tr.min_time_gap_s < 0:
+        bad(("traffic", "min_time_gap"), "a value >= 0", f"{tr.min_time_gap_s:g} s")
     centre_gap = tr.headway.standstill_m + v.length_m
     if centre_gap <= 2 * v.buffer_radius_m:
         bad(
