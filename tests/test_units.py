@@ -15,7 +15,7 @@ from cavlc.scenario.schema import schema
 from cavlc.scenario.units import SI_UNIT, SUFFIX_KIND, UNITS, UnitError, describe, kind_of_field, to_si
 from cavlc.scenario.yamlsource import parse_source
 
-KINDS = ("length", "speed", "duration", "acceleration")
+KINDS = ("length", "speed", "duration", "acceleration", "jerk")
 
 
 @pytest.mark.parametrize(
@@ -36,6 +36,8 @@ KINDS = ("length", "speed", "duration", "acceleration")
         ("acceleration", "1 g", 9.80665),
         ("acceleration", "-0.5 g", -4.903325),
         ("acceleration", "10 ft/s^2", 3.048),
+        ("jerk", "2 m/s^3", 2.0),
+        ("jerk", "10 ft/s^3", 3.048),
         ("length", "3.7 m", 3.7),
         ("length", "1 mi", 1609.344),
         ("length", "1 km", 1000.0),
@@ -105,6 +107,7 @@ def test_suffixes_name_the_kinds() -> None:
     assert kind_of_field("lane_width_m") == "length"
     assert kind_of_field("speed_mps") == "speed"
     assert kind_of_field("a_max_mps2") == "acceleration"
+    assert kind_of_field("comfort_jerk_mps3") == "jerk"
     assert kind_of_field("step_s") == "duration"
     assert kind_of_field("lanes") is None
     assert kind_of_field("seed") is None

@@ -16,6 +16,7 @@ suffix     quantity      unit
 ``_s``     duration      second
 ``_mps``   speed         metre per second
 ``_mps2``  acceleration  metre per second squared
+``_mps3``  jerk          metre per second cubed
 =========  ============  ======================
 
 Defaults are the paper's values (Du et al., TRB 2021, section IV) where the
@@ -25,6 +26,7 @@ paper gives one; the others are documented in ``docs/model.md`` and marked
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -135,6 +137,14 @@ class CooperationProfile:
     d_max_mps2: float = -5.08  # [m/s^2]
     a_max_mps2: float = 5.08  # [m/s^2]
     slack_weight: float = 15.0  # P for this profile
+    # the human who drives the CHDV (docs/model.md 3.18; cavlc.core.drivers). The defaults apply the
+    # advice as it is: the first release's reading, in which the controller's input is the car's.
+    compliance: float = 1.0  # share of the advised input applied, beside his own car-following input
+    keeps_safe: bool = False  # the safety layer: brakes up to limits.d_max for the vehicle ahead and its buffer
+    reaction_time_s: float = 0.0  # [s] how late the safety layer sees the gap closing
+    execution_noise_mps2: float = 0.0  # [m/s^2] standard deviation of a seeded error in the applied input
+    comfort_accel_mps2: float | None = None  # [m/s^2] largest |input| he takes from the advice (None: any)
+    comfort_jerk_mps3: float | None = None  # [m/s^3] largest change of his input per second (None: any)
 
 
 #: Half-width of the inactive profile's input range [m/s^2]; not in the paper:
@@ -169,7 +179,20 @@ def profile_defaults(name: str, limits: Limits | None = None, p_slack: float = 1
     the built-in profile of that name, else the active one renamed."""
     builtins = {p.name: p for p in builtin_profiles(limits, p_slack)}
     base = builtins.get(name, builtins["active"])
-    return CooperationProfile(name, base.velocity, base.d_max_mps2, base.a_max_mps2, base.slack_weight)
+    return dataclasses.replace(base, name=name)
+
+
+@dataclass(frozen=True)
+class Drivers:
+    """The human drivers' own car-following, the Intelligent Driver Model (Treiber, Hennecke and
+    Helbing 2000) with its published parameters: what a CHDV's driver does where he does not follow
+    the advice (``CooperationProfile.compliance`` < 1). His desired speed is his initial speed."""
+
+    time_gap_s: float = 1.5  # T [s]
+    accel_mps2: float = 1.0  # a [m/s^2]
+    decel_mps2: float = 2.0  # b, comfortable deceleration [m/s^2]
+    jam_distance_m: float = 2.0  # s0, bumper to bumper [m]
+    exponent: float = 4.0  # delta
 
 
 @dataclass(frozen=True)
@@ -335,6 +358,7 @@ class Scenario:
     cooperation: tuple[CooperationProfile, ...] = field(default_factory=builtin_profiles)
     solver: SolverConfig = field(default_factory=SolverConfig)
     controller: Controller = field(default_factory=Controller)
+    drivers: Drivers = field(default_factory=Drivers)
     traffic: Traffic = field(default_factory=Traffic)
     cav: CavStart = field(default_factory=CavStart)
     sweep: Sweep | None = None

@@ -56,6 +56,8 @@ from numpy.typing import NDArray
 from cavlc.core import dynamics
 from cavlc.core.arrays import FloatArray, IntArray, concat, put, take
 from cavlc.core.config import ROLES, CooperationProfile, Scenario
+from cavlc.core.drivers import DriverTable, idm_acceleration, is_human, needed_braking
+from cavlc.core.drivers import apply as apply_drivers
 from cavlc.core.fallback import OPTIONS, Choice, Option, choose, eligible
 from cavlc.core.ladder import Solutions, score, solve_ladder
 from cavlc.core.mpc import FOLLOWER, LEADER, ChdvMpc, Problems, required_gap_m
@@ -218,6 +220,14 @@ class _Batch:
         self.profiles: list[CooperationProfile] = []  # the distinct profiles of the batch
         self.p_code = np.zeros((B, 4), dtype=np.int64)  # run, role -> index in profiles
         self.p_lo, self.p_hi = np.zeros((B, 4)), np.zeros((B, 4))  # the profiles' input ranges
+        self.drivers = DriverTable.empty(B)  # the humans who drive the CHDVs (cavlc.core.drivers)
+        self.human = np.zeros((B, 4), dtype=bool)  # a driver who does more than apply the advice
+        self.c_v0 = np.zeros((B, 4))  # each CHDV's initial speed: its driver's desired speed [m/s]
+        self.idm, self.width, self.buffer = sc.drivers, sc.vehicle.width_m, 2.0 * self.mpc.radius + self.mpc.margin
+        self.length = sc.vehicle.length_m
+        self.limits = (lim.d_max_mps2, lim.a_max_mps2)
+        self.rngs: list[np.random.Generator | None] = [None] * B  # each run's execution-noise stream
+        self.comfort_steps, self.safety_steps = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         # this lane change's statistics
         self.min_dist = np.full((B, 4), math.inf)
         self.qp_solved, self.qp_failed = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
@@ -275,6 +285,8 @@ class _Batch:
             self.cx[i, r], self.cv[i, r] = c.x_m, c.v_mps
             self.c_ids[i, r + 1] = c.id
             self.p_lo[i, r], self.p_hi[i, r] = c.profile.d_max_mps2, c.profile.a_max_mps2
+            self.drivers.set(i, r, c.profile)
+            self.human[i, r], self.c_v0[i, r] = is_human(c.profile), c.v_mps
             if c.profile not in self.profiles:
                 self.profiles.append(c.profile)
             self.p_code[i, r] = self.profiles.index(c.profile)
@@ -286,6 +298,7 @@ class _Batch:
         self.min_dist[i] = math.inf
         self.qp_solved[i] = self.qp_failed[i] = self.relaxations[i] = self.fallbacks[i] = 0
         self.jerk_chdv[i] = self.jerk_tcav[i] = 0.0
+        self.comfort_steps[i] = self.safety_steps[i] = 0
 
     def _still_rows(self, i: int, who: slice, lane: int, phase: str, x: FloatArray, y: FloatArray, v: FloatArray,
                     heading: FloatArray) -> None:  # fmt: skip
@@ -327,6 +340,7 @@ class _Batch:
         out.qp_solved, out.qp_failed = int(self.qp_solved[i]), int(self.qp_failed[i])
         out.relaxations, out.fallbacks = int(self.relaxations[i]), int(self.fallbacks[i])
         out.max_abs_jerk_mps3, out.tcav_max_abs_jerk_mps3 = float(self.jerk_chdv[i]), float(self.jerk_tcav[i])
+        out.comfort_limited, out.safety_brakes = int(self.comfort_steps[i]), int(self.safety_steps[i])
         sc, j = self.scs[i], int(self.lc[i])
         if out.status == "completed":
             self.origin[i] = sc.lane_changes[j].target_lane
@@ -684,7 +698,7 @@ class _Batch:
         tau = self.tau
         v = self.v[idx]
         tcav_a = np.maximum(plans.accel, -v / tau)
-        u = np.stack([sols[r].U[:, 0] for r in range(4)], axis=1)  # (k, 4)
+        u = self._drive(idx, np.stack([sols[r].U[:, 0] for r in range(4)], axis=1))  # (k, 4), as applied
         tcav_jerk = (tcav_a - self.tcav_a_prev[idx]) / tau
         chdv_jerk = (u - self.c_aprev[idx]) / tau
         cols = self._step_rows(idx, tcav_a, u, tcav_jerk, chdv_jerk, sols, status)
@@ -709,6 +723,52 @@ class _Batch:
         )
         for n in np.flatnonzero(done).tolist():
             self._arrive(int(idx[n]), float(target[n]))
+
+    def _drive(self, idx: IntArray, advised: FloatArray) -> FloatArray:
+        """The inputs the CHDVs' drivers apply, given the advice (:mod:`cavlc.core.drivers`); the advice
+        itself, bit for bit, where a driver only applies it."""
+        human = self.human[idx]
+        if not human.any():
+            return advised
+        t = self.drivers
+        centre, v_lead = self._leaders(idx)
+        cv = self.cv[idx]
+        own = None
+        if (t.compliance[idx] != 1.0).any():
+            own = idm_acceleration(cv, self.c_v0[idx], centre - self.length, cv - v_lead, self.idm)
+        noise = None
+        if (t.noise_mps2[idx] > 0.0).any():
+            noise = np.stack([self._rng(i).standard_normal(4) for i in idx.tolist()])
+        safe = needed_braking(centre - self.buffer, cv - v_lead, t.reaction_s[idx]) if t.keeps_safe[idx].any() else None
+        a = apply_drivers(
+            advised, own, self.c_aprev[idx], t, idx, noise, safe, self.idm.decel_mps2, self.limits, self.tau
+        )
+        self.comfort_steps[idx] += (a.comfort & human).sum(axis=1)
+        self.safety_steps[idx] += (a.safety & human).sum(axis=1)
+        return np.where(human, a.u, advised)
+
+    def _leaders(self, idx: IntArray) -> tuple[FloatArray, FloatArray]:
+        """Each CHDV's vehicle ahead in its lane, among the other CHDVs and the TCAV once its body is in the
+        lane: centre gap [m] (``inf``: none) and speed [m/s], ``(k, 4)``."""
+        cx, cv = self.cx[idx], self.cv[idx]
+        lane_y = self.road.lane_center_y_m(self.c_lane[idx])
+        in_lane = np.abs(self.y[idx] - lane_y) < 0.5 * (self.road.lane_width_m + self.width)
+        X, V = np.column_stack([cx, self.x[idx]]), np.column_stack([cv, self.v[idx]])
+        ahead = X[:, None, :] - cx[:, :, None]  # (k, 4 CHDVs, 5 candidates)
+        ok = ahead > 0.0
+        ok[:, :, 4] &= in_lane[:, None]
+        ahead = np.where(ok, ahead, np.inf)
+        j = np.argmin(ahead, axis=2)
+        centre = np.take_along_axis(ahead, j[:, :, None], axis=2)[:, :, 0]
+        v_lead = np.where(np.isfinite(centre), np.take_along_axis(V, j, axis=1), cv)
+        return centre, v_lead
+
+    def _rng(self, i: int) -> np.random.Generator:
+        """Run ``i``'s execution-noise stream (apart from the traffic draw's)."""
+        rng = self.rngs[i]
+        if rng is None:
+            rng = self.rngs[i] = np.random.default_rng((self.scs[i].traffic.seed, 1))
+        return rng
 
     def _arrive(self, i: int, target_y: float) -> None:
         """Run ``i`` reached the lane centre it was heading for: its lane change completed (or aborted)."""

@@ -142,6 +142,8 @@ class LaneChangeOutcome:
     qp_failed: int = 0
     relaxations: int = 0  # applied CHDV solutions above level 0
     fallbacks: int = 0  # TCAV fallbacks + CHDV clearance-fallback inputs
+    comfort_limited: int = 0  # CHDV-steps whose driver's comfort limited the advice (cavlc.core.drivers)
+    safety_brakes: int = 0  # CHDV-steps whose driver braked harder than his input, to keep out of a buffer
 
     def as_dict(self) -> dict[str, object]:
         """Plain values (NaN where a time does not apply), for JSON or tables."""

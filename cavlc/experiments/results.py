@@ -35,6 +35,8 @@ Columns (SI units; null where a value does not apply):
 ``max_abs_jerk_mps3``      largest CHDV |jerk| [m/s^3]; ``tcav_max_abs_jerk_mps3`` the TCAV's
 ``solver_failures``        QPs without a solution (``qp_failed``); also ``qp_solved``,
                            ``relaxations``, ``fallbacks``
+``comfort_limited``        CHDV-steps whose driver's comfort limited the advice;
+                           ``safety_brakes`` those whose driver braked to keep out of a buffer
 ``safety_violations``      violations found by :func:`cavlc.core.safety.check_trace`
                            (``overlaps``, ``buffer_contacts``, ``gap_violations`` by kind)
 ``error``                  the exception text of an error row
@@ -100,6 +102,8 @@ def results_schema(axis_fields: Sequence[str]) -> pa.Schema:
         ("solver_failures", i64),
         ("relaxations", i64),
         ("fallbacks", i64),
+        ("comfort_limited", i64),
+        ("safety_brakes", i64),
         ("safety_violations", i64),
         ("overlaps", i64),
         ("buffer_contacts", i64),

@@ -79,6 +79,8 @@ def outcome_columns(result: RunResult, violations: dict[str, int]) -> Row:
         "solver_failures": sum(o.qp_failed for o in oc),
         "relaxations": sum(o.relaxations for o in oc),
         "fallbacks": sum(o.fallbacks for o in oc),
+        "comfort_limited": sum(o.comfort_limited for o in oc),
+        "safety_brakes": sum(o.safety_brakes for o in oc),
         "safety_violations": sum(violations.values()),
         "overlaps": violations.get("overlap", 0),
         "buffer_contacts": violations.get("buffer_contact", 0),

@@ -87,6 +87,8 @@ def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyRep
                 "qp_failed": o.qp_failed,
                 "relaxations": o.relaxations,
                 "fallbacks": o.fallbacks,
+                "comfort_limited": o.comfort_limited,
+                "safety_brakes": o.safety_brakes,
             }
         )
     return {

@@ -81,6 +81,24 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
             )
         if p.slack_weight < 0:
             bad(("cooperation", p.name, "slack_weight"), "a value >= 0", f"{p.slack_weight:g}")
+        for key, value, unit in (
+            ("reaction_time", p.reaction_time_s, "s"),
+            ("execution_noise", p.execution_noise_mps2, "m/s^2"),
+        ):
+            if value < 0:
+                bad(("cooperation", p.name, key), "a value >= 0", f"{value:g} {unit}")
+        for key, limit, unit in (
+            ("comfort_accel", p.comfort_accel_mps2, "m/s^2"),
+            ("comfort_jerk", p.comfort_jerk_mps3, "m/s^3"),
+        ):
+            if limit is not None and not limit > 0:
+                bad(("cooperation", p.name, key), "a positive value, or null for none", f"{limit:g} {unit}")
+    dr = s.drivers
+    for key, value, unit in (("accel", dr.accel_mps2, "m/s^2"), ("decel", dr.decel_mps2, "m/s^2")):
+        positive(("drivers", key), value, unit)
+    for key, value, unit in (("time_gap", dr.time_gap_s, "s"), ("jam_distance", dr.jam_distance_m, "m")):
+        if value < 0:
+            bad(("drivers", key), "a value >= 0", f"{value:g} {unit}")
     tr = s.traffic
     positive(("traffic", "speed_mean"), tr.speed_mean_mps, "m/s")
     if tr.speed_std_mps < 0:

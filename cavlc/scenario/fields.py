@@ -47,7 +47,7 @@ def yaml_key(f: dataclasses.Field[Any]) -> str:
     kind = kind_of_field(f.name)
     if kind is None:
         return f.name
-    return re.sub(r"_(mps2|mps|m|s)$", "", f.name)
+    return re.sub(r"_(mps3|mps2|mps|m|s)$", "", f.name)
 
 
 @cache

@@ -16,13 +16,20 @@ UNITS: dict[str, dict[str, float]] = {
     "speed": {"m/s": 1.0, "km/h": 1 / 3.6, "kph": 1 / 3.6, "mph": 0.44704, "ft/s": 0.3048},
     "duration": {"s": 1.0, "ms": 0.001, "min": 60.0, "h": 3600.0},
     "acceleration": {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "ft/s^2": 0.3048, "g": 9.80665},
+    "jerk": {"m/s^3": 1.0, "m/s3": 1.0, "m/s³": 1.0, "ft/s^3": 0.3048},
 }
 
 #: The SI unit of each kind, as written in messages.
-SI_UNIT: dict[str, str] = {"length": "m", "speed": "m/s", "duration": "s", "acceleration": "m/s^2"}
+SI_UNIT: dict[str, str] = {"length": "m", "speed": "m/s", "duration": "s", "acceleration": "m/s^2", "jerk": "m/s^3"}
 
 #: Field-name suffix -> kind (see :mod:`cavlc.core.config`).
-SUFFIX_KIND: dict[str, str] = {"_mps2": "acceleration", "_mps": "speed", "_m": "length", "_s": "duration"}
+SUFFIX_KIND: dict[str, str] = {
+    "_mps3": "jerk",
+    "_mps2": "acceleration",
+    "_mps": "speed",
+    "_m": "length",
+    "_s": "duration",
+}
 
 _NUMBER = r"[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"
 _QUANTITY = re.compile(rf"^\s*(?P<num>{_NUMBER})\s*(?P<unit>\S.*?)?\s*$")

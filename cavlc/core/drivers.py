@@ -1,0 +1,138 @@
+r"""The human drivers of the CHDVs: what each does with the controller's advice; batched over runs.
+
+A CHDV is a car driven by a human who receives the MPC's input as advice
+(V2V) and keeps himself safe. The paper supports the reading: "human drivers'
+compliance will affect the performance of the control framework", and "the
+human driver in the CHDVs will not accept a certain threshold level of sharp
+change in speed". Per step, for each CHDV, from the advised input
+:math:`u_a` (``docs/model.md`` 3.18):
+
+1. **compliance** :math:`c` (``profile.compliance``): the driver applies
+   :math:`u = u_o + c\,(u_a - u_o)`, where :math:`u_o` is his own
+   car-following input toward the vehicle ahead in his lane, the Intelligent
+   Driver Model (:func:`idm_acceleration`) with his initial speed as his
+   desired speed; :math:`c = 1` applies the advice as it is;
+2. **comfort**: no more than ``comfort_accel`` in magnitude, and no more than
+   ``comfort_jerk`` times the step away from his last input;
+3. **execution noise**: plus a seeded :math:`N(0, \sigma^2)` error
+   (``execution_noise``), drawn from each run's own stream;
+4. **safety** (``keeps_safe``): whatever 1-3 gave, once keeping out of the
+   buffer circle of the vehicle ahead (as if it held its speed, the gap seen
+   ``reaction_time`` late: :func:`needed_braking`) needs at least his
+   comfortable deceleration (``drivers.decel``), he brakes at that
+   deceleration, up to ``limits.d_max``;
+5. the physical range ``[limits.d_max, limits.a_max]``.
+
+With a profile's defaults (``compliance = 1``, no comfort limits, no noise,
+``keeps_safe = false``) the advice is the applied input, bit for bit: the
+first release's reading, in which the controller's input is the car's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cavlc.core.arrays import BoolArray, FloatArray
+from cavlc.core.config import CooperationProfile, Drivers
+
+
+@dataclass
+class DriverTable:
+    """The driver settings of each run's CHDVs, ``(B, 4)`` in ROLES order (``inf``: no comfort limit)."""
+
+    compliance: FloatArray
+    keeps_safe: BoolArray
+    reaction_s: FloatArray
+    noise_mps2: FloatArray
+    comfort_accel_mps2: FloatArray
+    comfort_jerk_mps3: FloatArray
+
+    @staticmethod
+    def empty(B: int) -> DriverTable:
+        ones, zeros, inf = np.ones((B, 4)), np.zeros((B, 4)), np.full((B, 4), np.inf)
+        return DriverTable(ones, np.zeros((B, 4), dtype=bool), zeros, zeros.copy(), inf, inf.copy())
+
+    def set(self, i: int, r: int, p: CooperationProfile) -> None:
+        """Run ``i``'s CHDV of role index ``r`` is driven as profile ``p`` says."""
+        self.compliance[i, r], self.keeps_safe[i, r] = p.compliance, p.keeps_safe
+        self.reaction_s[i, r], self.noise_mps2[i, r] = p.reaction_time_s, p.execution_noise_mps2
+        self.comfort_accel_mps2[i, r] = np.inf if p.comfort_accel_mps2 is None else p.comfort_accel_mps2
+        self.comfort_jerk_mps3[i, r] = np.inf if p.comfort_jerk_mps3 is None else p.comfort_jerk_mps3
+
+
+def is_human(p: CooperationProfile) -> bool:
+    """Whether a profile's driver does more than apply the advice as it is."""
+    comfort = p.comfort_accel_mps2 is not None or p.comfort_jerk_mps3 is not None
+    return p.compliance != 1.0 or p.keeps_safe or p.execution_noise_mps2 > 0.0 or comfort
+
+
+def idm_acceleration(v: FloatArray, v0: FloatArray, gap: FloatArray, closing: FloatArray, p: Drivers) -> FloatArray:
+    r"""The Intelligent Driver Model (Treiber, Hennecke, Helbing 2000), elementwise [m/s^2]:
+
+    .. math::
+
+        a\left[1 - (v / v_0)^\delta - (s^* / s)^2\right],\quad
+        s^* = s_0 + v T + \frac{v\,\Delta v}{2\sqrt{a b}}
+
+    with ``gap`` the bumper gap :math:`s` (``inf``: no vehicle ahead) and
+    ``closing`` :math:`\Delta v`, how much faster the vehicle is than the one ahead.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        free = 1.0 - np.power(np.maximum(v, 0.0) / np.maximum(v0, 1e-3), p.exponent)
+        wanted = p.jam_distance_m + np.maximum(
+            0.0, v * p.time_gap_s + v * closing / (2.0 * np.sqrt(p.accel_mps2 * p.decel_mps2))
+        )
+        interaction = np.where(np.isfinite(gap), (wanted / np.maximum(gap, 1e-3)) ** 2, 0.0)
+    out: FloatArray = p.accel_mps2 * (free - interaction)
+    return out
+
+
+def needed_braking(room_m: FloatArray, closing_mps: FloatArray, reaction_s: FloatArray) -> FloatArray:
+    """Deceleration [m/s^2, >= 0] that matches the leader's speed within ``room_m`` (the centre gap left
+    before the buffer circles touch), the leader holding speed, seen ``reaction_s`` late: ``dv^2 / (2 (room
+    - dv t_r))``; 0 when not closing, ``inf`` when there is no room left."""
+    dv = np.maximum(closing_mps, 0.0)
+    room = room_m - dv * reaction_s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: FloatArray = np.where(dv <= 0.0, 0.0, np.where(room > 0.0, dv * dv / (2.0 * room), np.inf))
+    return out
+
+
+@dataclass
+class Applied:
+    """What the drivers applied, ``(k, 4)``, and where their comfort or safety decided it."""
+
+    u: FloatArray
+    comfort: BoolArray
+    safety: BoolArray
+
+
+def apply(
+    advised: FloatArray, own: FloatArray | None, last: FloatArray, table: DriverTable, rows: NDArray[np.int64],
+    noise: FloatArray | None, safe_braking: FloatArray | None, comfortable_mps2: float, limits: tuple[float, float],
+    tau_s: float,
+) -> Applied:  # fmt: skip
+    """Steps 1-5 of the module docstring for the runs ``rows`` of ``table``: ``advised`` and ``last`` (the
+    input applied last step) are ``(k, 4)``; ``own`` the drivers' own inputs (``None``: all comply fully),
+    ``noise`` standard normal draws (``None``: none), ``safe_braking`` :func:`needed_braking` (``None``:
+    nobody keeps safe). A driver who keeps safe brakes once keeping out of the buffer needs at least his
+    comfortable deceleration ``comfortable_mps2`` (``drivers.decel``); below it his input stands."""
+    c = table.compliance[rows]
+    u = advised.copy() if own is None else np.where(c == 1.0, advised, own + c * (advised - own))
+    wanted = u
+    comfort_a, comfort_j = table.comfort_accel_mps2[rows], table.comfort_jerk_mps3[rows] * tau_s
+    u = np.clip(u, -comfort_a, comfort_a)
+    u = np.clip(u, last - comfort_j, last + comfort_j)
+    comfort = u != wanted
+    if noise is not None:
+        u = u + table.noise_mps2[rows] * noise
+    safety = np.zeros_like(comfort)
+    if safe_braking is not None:
+        floor = -np.minimum(safe_braking, -limits[0])
+        safety = table.keeps_safe[rows] & (safe_braking >= comfortable_mps2) & (u > floor)
+        u = np.where(safety, floor, u)
+    u = np.clip(u, limits[0], limits[1])
+    return Applied(u, comfort, safety)

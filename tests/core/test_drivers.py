@@ -1,0 +1,144 @@
+"""The CHDVs' human drivers: compliance, comfort, noise and the safety layer (cavlc.core.drivers)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from core_helpers import lane_change
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cavlc.core import dynamics
+from cavlc.core.config import CavStart, CooperationProfile, Drivers, Scenario, builtin_profiles
+from cavlc.core.drivers import DriverTable, apply, idm_acceleration, is_human, needed_braking
+from cavlc.core.loop import run_batch, run_scenario
+from cavlc.core.safety import check_trace
+
+IDM = Drivers()
+LIMITS = (-5.08, 5.08)
+
+
+def table(**fields: object) -> DriverTable:
+    t = DriverTable.empty(1)
+    t.set(0, 0, replace(CooperationProfile("p"), **fields))  # type: ignore[arg-type]
+    return t
+
+
+def one(advised: float, *, own: float | None = None, last: float = 0.0, brake: float | None = None,
+        noise: float | None = None, **fields: object) -> tuple[float, bool, bool]:  # fmt: skip
+    t = table(**fields)
+    cols = np.zeros((1, 4))
+    a = apply(
+        cols + advised, None if own is None else cols + own, cols + last, t, np.array([0]),
+        None if noise is None else cols + noise, None if brake is None else cols + brake, IDM.decel_mps2, LIMITS, 0.2,
+    )  # fmt: skip
+    return float(a.u[0, 0]), bool(a.comfort[0, 0]), bool(a.safety[0, 0])
+
+
+def test_a_driver_with_the_defaults_applies_the_advice_bit_for_bit() -> None:
+    assert not is_human(CooperationProfile("active"))
+    assert all(not is_human(p) for p in builtin_profiles())
+    for u in (-5.08, -1.0000000000000002, 0.0, 0.3, 5.08):
+        assert one(u) == (u, False, False)
+
+
+def test_compliance_blends_the_advice_with_the_drivers_own_input() -> None:
+    assert one(2.0, own=-1.0, compliance=0.25) == pytest.approx((-0.25, False, False))
+    assert one(2.0, own=-1.0, compliance=0.0)[0] == -1.0
+    assert one(2.0, own=-1.0, compliance=1.0)[0] == 2.0
+
+
+def test_comfort_limits_the_advice_and_says_so() -> None:
+    assert one(4.0, comfort_accel_mps2=2.5) == (2.5, True, False)
+    assert one(-4.0, comfort_accel_mps2=2.5) == (-2.5, True, False)
+    # 10 m/s^3 over 0.2 s: at most 2 m/s^2 away from the last input
+    assert one(4.0, last=1.0, comfort_jerk_mps3=10.0) == (pytest.approx(3.0), True, False)
+    assert one(1.5, last=1.0, comfort_jerk_mps3=10.0) == (1.5, False, False)
+
+
+def test_the_safety_layer_brakes_whatever_the_advice_and_comfort_say() -> None:
+    # keeping out of the buffer needs 3 m/s^2, more than the comfortable 2: he brakes at 3 (comfort does not bind it)
+    assert one(2.0, brake=3.0, keeps_safe=True, comfort_accel_mps2=1.0) == (-3.0, True, True)
+    assert one(2.0, brake=9.0, keeps_safe=True) == (-5.08, False, True)  # at most d_max
+    assert one(2.0, brake=1.5, keeps_safe=True) == (2.0, False, False)  # below his comfortable deceleration
+    assert one(-4.0, brake=3.0, keeps_safe=True) == (-4.0, False, False)  # already braking harder
+    assert one(2.0, brake=3.0, keeps_safe=False) == (2.0, False, False)
+
+
+def test_execution_noise_is_added_to_the_input() -> None:
+    assert one(1.0, noise=2.0, execution_noise_mps2=0.1) == (pytest.approx(1.2), False, False)
+
+
+def test_idm_is_the_published_model() -> None:
+    v = np.array([30.0, 20.0, 30.0])
+    # free road at the desired speed: no acceleration; below it: the free-road term
+    got = idm_acceleration(v, np.array([30.0, 30.0, 30.0]), np.array([np.inf, np.inf, 40.0]), np.zeros(3), IDM)
+    assert got[0] == 0.0 and got[1] == pytest.approx(IDM.accel_mps2 * (1 - (20 / 30) ** 4))
+    # at the desired speed and the desired gap s* = s0 + v T: -a
+    s_star = IDM.jam_distance_m + 30.0 * IDM.time_gap_s
+    assert idm_acceleration(v[:1], v[:1], np.array([s_star]), np.zeros(1), IDM)[0] == pytest.approx(-IDM.accel_mps2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(room=st.floats(0.5, 80.0), dv=st.floats(0.1, 15.0), reaction=st.floats(0.0, 1.0))
+def test_needed_braking_matches_the_leaders_speed_within_the_room(room: float, dv: float, reaction: float) -> None:
+    b = float(needed_braking(np.array([room]), np.array([dv]), np.array([reaction]))[0])
+    if room - dv * reaction <= 0:
+        assert b == np.inf
+        return
+    # closing at dv for the reaction time, then braking at b until the relative speed is 0, in 1000 steps
+    # (a constant input is integrated exactly: the step size only matters at the last step)
+    gap, rel, x = room - dv * reaction, np.array([dv]), np.array([0.0])
+    tau = dv / b / 1000.0
+    while rel[0] > 1e-12:
+        x, rel = dynamics.advance(x, rel, np.array([-min(b, rel[0] / tau)]), tau)
+    assert x[0] == pytest.approx(gap, rel=1e-6, abs=1e-9)
+
+
+def closing_follower(safe: bool) -> Scenario:
+    """FHDV2 12 m behind FHDV1 (bumper to bumper) and 8 m/s faster; both drivers take no more than 1 m/s^2
+    from the advice, for comfort, so that FHDV1 cannot flee: only FHDV2 braking harder than his comfort
+    allows keeps him out of FHDV1's buffer."""
+    driver = replace(builtin_profiles()[1], comfort_accel_mps2=1.0, keeps_safe=safe)
+    profs = (*builtin_profiles(), replace(driver, name="comfy"))
+    over = {
+        "FHDV2": {"position_m": -40.0, "speed_mps": 33.0, "cooperation": "comfy"},
+        "FHDV1": {"position_m": -24.0, "speed_mps": 25.0, "cooperation": "comfy"},
+        "PHDV1": {"position_m": 12.0, "speed_mps": 25.0},
+        "PHDV2": {"position_m": 30.0, "speed_mps": 25.0},
+    }
+    lc = lane_change(0, 1, "inactive", **over)
+    timing = replace(Scenario(name="x", lane_changes=(lc,)).timing, max_wait_s=2.0, max_time_s=4.0)
+    return Scenario(name="closing", lane_changes=(lc,), cav=CavStart(speed_mps=25.0), cooperation=profs, timing=timing)
+
+
+def test_a_driver_who_keeps_safe_brakes_harder_than_his_comfort_allows() -> None:
+    """The safety layer is every driver's and overrides his comfort: he brakes as hard as keeping out needs."""
+    unsafe, safe = run_scenario(closing_follower(False)), run_scenario(closing_follower(True))
+    contacts = [
+        check_trace(r.trace_columns(), closing_follower(s)).of_kind("buffer_contact")
+        for r, s in ((unsafe, False), (safe, True))
+    ]
+    assert any(v.vehicles == ("lc0.FHDV2", "lc0.FHDV1") for v in contacts[0])  # without it, he runs into FHDV1's buffer
+    assert not any("FHDV2" in v.vehicles[0] + v.vehicles[1] for v in contacts[1])
+    assert safe.outcomes[0].safety_brakes > 0 and unsafe.outcomes[0].safety_brakes == 0
+    cols = safe.trace_columns()
+    a = cols["a"][cols["vehicle"] == "lc0.FHDV2"]
+    assert a.min() < -1.5  # harder than his comfort limit
+    assert safe.outcomes[0].comfort_limited > 0
+
+
+def test_noisy_drivers_are_seeded_and_a_run_does_not_depend_on_its_batch() -> None:
+    base = closing_follower(True)
+    noisy = replace(base.profile("inactive"), execution_noise_mps2=0.3, compliance=0.5, keeps_safe=True)
+    profiles = tuple(noisy if p.name == "inactive" else p for p in base.cooperation)
+    runs = [replace(base, cooperation=profiles, traffic=replace(base.traffic, seed=s)) for s in (1, 2, 3)]
+    together = run_batch(runs)
+    for sc, got in zip(runs, together, strict=True):
+        alone = run_scenario(sc)
+        for c in ("a", "x", "v"):
+            assert np.array_equal(got.trace_columns()[c], alone.trace_columns()[c]), c
+    a1, a2 = (r.trace_columns()["a"] for r in together[:2])
+    assert not np.array_equal(a1, a2)  # other seeds, other noise
