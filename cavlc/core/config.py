@@ -229,6 +229,11 @@ class Controller:
     # the jerk term also penalises the step from the input applied last step (0 at a CHDV's first step:
     # it cruised before); False: eq. 12 as printed
     jerk_from_applied_input: bool = True
+    # the far CHDV in the near CHDVs' secondary-collision rows (eqs. 13-4, 14-4; docs/model.md 3.6):
+    # "physical": its best response at limits.d_max / a_max, whatever its cooperation (the first
+    # release's reading); "cooperation": at its own profile's d_max / a_max; "planned": where it planned
+    # to be at the last step (its MPC's prediction, moved to its state now), else as "cooperation"
+    far_rows: Literal["physical", "cooperation", "planned"] = "physical"
 
 
 @dataclass(frozen=True)

@@ -227,6 +227,8 @@ class _Batch:
         self.length = sc.vehicle.length_m
         self.limits = (lim.d_max_mps2, lim.a_max_mps2)
         self.rngs: list[np.random.Generator | None] = [None] * B  # each run's execution-noise stream
+        # each far CHDV's predicted positions and speeds of the last step (NaN: none yet): its plan
+        self.far_plan_x, self.far_plan_v = np.full((B, 4, self.Np), np.nan), np.full((B, 4, self.Np), np.nan)
         self.comfort_steps, self.safety_steps = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         # this lane change's statistics
         self.min_dist = np.full((B, 4), math.inf)
@@ -299,6 +301,7 @@ class _Batch:
         self.qp_solved[i] = self.qp_failed[i] = self.relaxations[i] = self.fallbacks[i] = 0
         self.jerk_chdv[i] = self.jerk_tcav[i] = 0.0
         self.comfort_steps[i] = self.safety_steps[i] = 0
+        self.far_plan_x[i] = self.far_plan_v[i] = np.nan
 
     def _still_rows(self, i: int, who: slice, lane: int, phase: str, x: FloatArray, y: FloatArray, v: FloatArray,
                     heading: FloatArray) -> None:  # fmt: skip
@@ -377,7 +380,7 @@ class _Batch:
             self._state(idx, role),
             np.asarray(self.road.lane_center_y_m(self.c_lane[idx]), dtype=np.float64),
             (ref.x, ref.v, ref.y),
-            self._state(idx, far),
+            self._far_response(idx, side, far),
             self._state(idx, other),
             (self.p_lo[idx, role], self.p_hi[idx, role]),
             self.c_aprev[idx, role],
@@ -394,6 +397,22 @@ class _Batch:
             sols[role] = self._solve(pb, role, first, last, fallback)
         return problems, sols
 
+    def _far_response(self, idx: IntArray, side: int, far: int) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """The far CHDV as the near one's secondary-collision rows see it (``controller.far_rows``): its state,
+        the input of its best response, and where it plans to be (``None``: not used)."""
+        state = self._state(idx, far)
+        mode = self.controller.far_rows
+        if mode == "physical":
+            return state, np.full(len(idx), self.limits[0] if side == FOLLOWER else self.limits[1]), None
+        response = self.p_lo[idx, far] if side == FOLLOWER else self.p_hi[idx, far]
+        if mode == "cooperation":
+            return state, response, None
+        # its MPC's prediction of the last step, one step on (the last position held at its speed), moved to
+        # where it is now
+        px, pv = self.far_plan_x[idx, far], self.far_plan_v[idx, far]
+        on = np.concatenate([px[:, 1:], (px[:, -1] + pv[:, -1] * self.tau)[:, None]], axis=1)
+        return state, response, on + (state[:, 0] - px[:, 0])[:, None]
+
     def _far(self, idx: IntArray, near: dict[int, Solutions]) -> dict[int, Solutions]:
         out = {}
         for role, (side, near_role) in FAR.items():
@@ -408,6 +427,7 @@ class _Batch:
                 self.c_aprev[idx, role],
             )
             out[role] = self._solve(pb, role, 0, 1, True)
+            self.far_plan_x[idx, role], self.far_plan_v[idx, role] = out[role].x, out[role].v
         return out
 
     # ---- the TCAV's plans ----------------------------------------------------------------------------

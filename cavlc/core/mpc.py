@@ -217,56 +217,67 @@ class ChdvMpc:
         x0: FloatArray,
         lane_y: FloatArray,
         tcav: tuple[FloatArray, FloatArray, FloatArray],
-        far0: FloatArray,
+        far: tuple[FloatArray, FloatArray, FloatArray | None],
         other0: FloatArray,
         input_range: tuple[FloatArray, FloatArray],
         u_prev: FloatArray,
     ) -> Problems:
         """J1 (eqs. 9-14) for FHDV1 or PHDV1 given the TCAV's predicted ``(x, v, y)`` (each ``(k, Np)``).
 
-        ``far0``/``other0``: the far CHDV behind (ahead) and the other near
-        CHDV across the gap, ``(k, 2)``. The ``SAME_LANE`` rows keep each near
-        CHDV on its side of the midpoint of the two near CHDVs' constant-speed
-        predictions by half of ``2R + margin`` (not in the paper, where both
-        are tied to the TCAV by hard rows; relaxation unties them and they
-        could meet in the gap).
+        ``far``: the far CHDV behind (ahead): its state ``(k, 2)``, the input of its best response
+        ``(k,)`` and where it plans to be ``(k, Np)`` (``None`` or NaN rows: not known), for the
+        :meth:`secondary_collision_rows`. ``other0``: the other near CHDV across the gap, ``(k, 2)``.
+        The ``SAME_LANE`` rows keep each near CHDV on its side of the midpoint of the two near CHDVs'
+        constant-speed predictions by half of ``2R + margin`` (not in the paper, where both are tied to
+        the TCAV by hard rows; relaxation unties them and they could meet in the gap); FHDV1 also keeps
+        ``2R + margin`` behind PHDV1 holding its speed, so that it does not close on a PHDV1 that cannot
+        keep its half (held up by PHDV2, or on its fallback input).
         """
         tx, tv, ty = tcav
         sep = circle_separation(ty - lane_y[:, None], self.radius, self.margin)
         position = tx - side * np.maximum(self.l1, sep)
         gap = required_gap_m(self.l1, self.radius, self.margin)
         xr, vr = self._tracking(side, x0, tx - side * (gap + self.extra), tv)
+        apart = 2.0 * self.radius + self.margin
         mid = 0.5 * (x0[:, 0, None] + other0[:, 0, None] + (x0[:, 1, None] + other0[:, 1, None]) * self.k_t)
+        same_lane = mid - side * 0.5 * apart
+        if side == FOLLOWER:  # FHDV1 does not count on PHDV1 keeping its half: it stays out of its buffer
+            same_lane = np.minimum(same_lane, other0[:, 0, None] + other0[:, 1, None] * self.k_t - apart)
         bounds = {
             Rows.POSITION: position,
             Rows.VELOCITY: self._reachable(side, x0, tv, *input_range),
-            Rows.SAME_LANE: mid - side * 0.5 * (2.0 * self.radius + self.margin),
-            Rows.SECONDARY: self.secondary_collision_rows(side, far0),
+            Rows.SAME_LANE: same_lane,
+            Rows.SECONDARY: self.secondary_collision_rows(side, *far),
         }
         return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
 
-    def secondary_collision_rows(self, side: int, far0: FloatArray) -> FloatArray:
+    def secondary_collision_rows(
+        self, side: int, far0: FloatArray, response: FloatArray, plan: FloatArray | None = None
+    ) -> FloatArray:
         r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows ``e_k`` (``(k, Np)``).
 
-        The far CHDV's best response is to brake at ``d_max`` (FHDV2,
-        behind) or accelerate at ``a_max`` (PHDV2, ahead), the physical limits
-        of eqs. 13-4/14-4 (``limits``), not its cooperation profile's range:
-        to avoid a crash even an inactive driver brakes fully, which is what
-        its emergency input does (:func:`cavlc.core.ladder.fallback_inputs`); the near
-        CHDV must keep ``l2`` from that trajectory :math:`\hat x^b_k`:
-        FHDV1 :math:`x_k \ge \hat x^b_k + l_2`, PHDV1
-        :math:`x_k \le \hat x^b_k - l_2`. At ``k = 1`` this is exactly the
-        paper's bound on the first input; the later rows stop the near CHDV
-        from braking (or accelerating) into a far one that closes faster
-        than one step can show.
+        The far CHDV's best response is to brake (FHDV2, behind) or accelerate
+        (PHDV2, ahead) at ``response`` per run: the physical limits
+        ``limits.d_max`` / ``a_max`` of eqs. 13-4/14-4 in the first release's
+        reading (to avoid a crash even an inactive driver brakes fully), or its
+        own cooperation profile's (``controller.far_rows``); the near CHDV must
+        keep ``l2`` from that trajectory :math:`\hat x^b_k`: FHDV1
+        :math:`x_k \ge \hat x^b_k + l_2`, PHDV1 :math:`x_k \le \hat x^b_k - l_2`.
+        At ``k = 1`` this is exactly the paper's bound on the first input; the
+        later rows stop the near CHDV from braking (or accelerating) into a far
+        one that closes faster than one step can show. Where ``plan`` is known
+        (``controller.far_rows: planned``), :math:`\hat x^b` is where the far
+        CHDV plans to be instead.
         """
-        u = self.d_max if side == FOLLOWER else self.a_max
+        u = response[:, None]
         fx, fv = far0[:, 0, None], far0[:, 1, None]
-        t = self.k_t[None, :]
-        if u < 0.0:  # the braking far CHDV stops, it does not reverse
-            with np.errstate(divide="ignore"):
-                t = np.where(fv > 0.0, np.minimum(t, fv / -u), t)
-        out: FloatArray = fx + fv * t + 0.5 * u * t * t + side * self.l2
+        t = np.broadcast_to(self.k_t[None, :], (len(far0), self.Np))
+        with np.errstate(divide="ignore", invalid="ignore"):  # the braking far CHDV stops, it does not reverse
+            t = np.where((u < 0.0) & (fv > 0.0), np.minimum(t, fv / -u), t)
+        best: FloatArray = fx + fv * t + 0.5 * u * t * t
+        if plan is not None:
+            best = np.where(np.isnan(plan), best, plan)
+        out: FloatArray = best + side * self.l2
         return out
 
     def far_problems(

@@ -74,7 +74,9 @@ def near(
     lo = np.array([PROFILES[c].d_max_mps2 for c in codes])
     hi = np.array([PROFILES[c].a_max_mps2 for c in codes])
     u = np.broadcast_to(np.asarray(u_prev, dtype=np.float64), (k,)).copy()
-    return mpc.near_problems(role, side, np.arange(k), codes, x0, np.full(k, LANE_Y), tcav, far0, other0, (lo, hi), u)
+    response = np.full(k, SC.limits.d_max_mps2 if side == FOLLOWER else SC.limits.a_max_mps2)  # far_rows: physical
+    far = (far0, response, None)
+    return mpc.near_problems(role, side, np.arange(k), codes, x0, np.full(k, LANE_Y), tcav, far, other0, (lo, hi), u)
 
 
 def cast_one(pb: Problems, level: int = 0, mpc: ChdvMpc = MPC) -> QPGroup:
@@ -178,18 +180,53 @@ def test_secondary_rows_at_the_first_step_are_eqs_13_4_and_14_4(gap: float, dv: 
 
 def test_secondary_rows_stop_at_the_far_chdvs_standstill() -> None:
     """A braking FHDV2 stops; it does not reverse (rows 2..Np are its standstill plus l2)."""
-    e = MPC.secondary_collision_rows(FOLLOWER, np.array([[-20.0, 2.0]]))
+    e = MPC.secondary_collision_rows(FOLLOWER, np.array([[-20.0, 2.0]]), np.array([SC.limits.d_max_mps2]))
     t_stop = 2.0 / -SC.limits.d_max_mps2
     np.testing.assert_allclose(e[0, 1:], -20.0 + 2.0 * t_stop / 2 + SC.safety.l2_m)
 
 
+def test_secondary_rows_follow_the_far_chdvs_response_and_plan() -> None:
+    """The far CHDV's best response at its own limit (an inactive FHDV2 brakes less: the row is nearer to
+    FHDV1's position), and where it plans to be, where that is known."""
+    far0 = np.array([[-20.0, 30.0], [-20.0, 30.0]])
+    e = MPC.secondary_collision_rows(FOLLOWER, far0, np.array([-5.08, -1.16]))
+    assert np.all(e[1] > e[0])  # braking less, FHDV2 is further ahead: FHDV1 must stay further ahead too
+    np.testing.assert_allclose(e[1], -20.0 + 30.0 * MPC.k_t - 0.5 * 1.16 * MPC.k_t**2 + SC.safety.l2_m)
+    plan = np.vstack([np.full(MPC.Np, np.nan), -25.0 + 28.0 * MPC.k_t])
+    got = MPC.secondary_collision_rows(FOLLOWER, far0, np.array([-5.08, -1.16]), plan)
+    np.testing.assert_array_equal(got[0], e[0])  # no plan known: the best response
+    np.testing.assert_allclose(got[1], plan[1] + SC.safety.l2_m)
+    leader = MPC.secondary_collision_rows(-1, np.array([[20.0, 30.0]]), np.array([1.16]))
+    np.testing.assert_allclose(leader[0], 20.0 + 30.0 * MPC.k_t + 0.5 * 1.16 * MPC.k_t**2 - SC.safety.l2_m)
+
+
+APART = 2 * SC.vehicle.buffer_radius_m + SC.controller.circle_margin_m
+
+
 def test_same_lane_rows_keep_the_near_chdvs_apart() -> None:
-    """FHDV1 5 m behind PHDV1: each keeps to its side of their midpoint by half of 2R + margin."""
-    x_f, x_p = np.array([[0.0, 30.0]]), np.array([[5.0, 30.0]])
+    """FHDV1 8 m behind PHDV1 at the same speed: each keeps to its side of their midpoint by half of
+    2R + margin."""
+    x_f, x_p = np.array([[0.0, 30.0]]), np.array([[8.0, 30.0]])
     f = near("FHDV1", x_f, other0=x_p).bounds[Rows.SAME_LANE]
     p = near("PHDV1", x_p, other0=x_f).bounds[Rows.SAME_LANE]
-    np.testing.assert_allclose(p - f, 2 * SC.vehicle.buffer_radius_m + SC.controller.circle_margin_m)
-    np.testing.assert_allclose(0.5 * (f + p)[0], 2.5 + 30.0 * MPC.k_t)
+    np.testing.assert_allclose(p - f, APART)
+    np.testing.assert_allclose(0.5 * (f + p)[0], 4.0 + 30.0 * MPC.k_t)
+
+
+def test_fhdv1_keeps_out_of_the_buffer_of_phdv1_holding_its_speed() -> None:
+    """A faster FHDV1 does not count on PHDV1 keeping its half: once their constant-speed paths come
+    within 2R + m, FHDV1's row is 2R + m behind PHDV1's path; PHDV1's row stays the midpoint's."""
+    x_f, x_p = np.array([[0.0, 35.0]]), np.array([[8.0, 30.0]])
+    f = near("FHDV1", x_f, other0=x_p).bounds[Rows.SAME_LANE][0]
+    p = near("PHDV1", x_p, other0=x_f).bounds[Rows.SAME_LANE][0]
+    leader = 8.0 + 30.0 * MPC.k_t
+    mid = 0.5 * (8.0 + 65.0 * MPC.k_t)
+    np.testing.assert_allclose(f, np.minimum(mid - APART / 2, leader - APART))
+    closing = 8.0 - 5.0 * MPC.k_t < APART  # where the paths come within 2R + m
+    assert closing.any() and not closing.all()
+    np.testing.assert_allclose(f[closing], leader[closing] - APART)
+    np.testing.assert_allclose(p, mid + APART / 2)
+    assert np.all(f <= leader - APART + 1e-12)
 
 
 def test_tracking_never_closes_a_larger_gap() -> None:
