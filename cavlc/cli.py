@@ -347,7 +347,7 @@ def calibrate(
         result = run_calibration(
             scenario,
             samples=3,
-            time_gaps_s=(0.25, 0.3, 0.4),
+            time_gaps_s=(0.5, 0.8, 1.2),
             inactive_ranges_mps2=(0.25, 0.5, 1.0),
             refine_iterations=2,
             workers=workers,
@@ -356,17 +356,23 @@ def calibrate(
     else:
         result = run_calibration(scenario, samples=samples, workers=workers, progress=typer.echo)
     t, r = result.time_gap_s, result.inactive_range_mps2
-    typer.echo(
-        f"calibrated: time_gap T = {t:.4g} s, inactive range r = {r:.4g} m/s^2; "
+    if as_json is not None:
+        doc = {**dataclasses.asdict(result), "bracketed": result.bracketed, "misses": list(result.misses())}
+        atomic_write_bytes(as_json, json.dumps(doc, indent=2).encode())
+    rates = (
         f"F100 = {result.f100_rate:.3f} (paper {TARGET_100}), F0 = {result.f0_rate:.3f} (paper {TARGET_0}); "
         f"{result.samples} samples x {result.cells} cells per evaluation"
     )
+    if not result.bracketed:
+        typer.echo(f"not calibrated: the closest grid point is T = {t:.4g} s, r = {r:.4g} m/s^2; {rates}", err=True)
+        for miss in result.misses():
+            typer.echo(f"  {miss}", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"calibrated: time_gap T = {t:.4g} s, inactive range r = {r:.4g} m/s^2; {rates}")
     typer.echo(
         f"as YAML:\ntraffic:\n  headway: {{time_gap: {t:.4g} s}}\ncooperation:\n"
         f"  inactive: {{a_max: {r:.4g} m/s^2, d_max: {-r:.4g} m/s^2}}"
     )
-    if as_json is not None:
-        atomic_write_bytes(as_json, json.dumps(dataclasses.asdict(result), indent=2).encode())
 
 
 @app.command()

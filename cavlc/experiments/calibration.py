@@ -44,6 +44,13 @@ TARGET_0 = 0.35
 
 Overrides = dict[str, float]
 
+#: The band of time gaps ``T`` [s] a calibration may search (issue 13; docs/model.md section 7):
+#: the effective time gap of point 1's generator floor (0.5 s, SUMO SSM's TGAP) up to a light
+#: 2 s (ISO 15622 ACC settings from 0.8 s; CACC field tests at 0.6-1.1 s, Milanes et al. 2013;
+#: the IDM's published 1.5 s). A value outside is refused: a fit that needs a jam spacing at
+#: freeway speed is a finding, not a default.
+PLAUSIBLE_TIME_GAP_S = (0.5, 2.0)
+
 #: The calibration behind the defaults in :mod:`cavlc.core.config` (``Headway.time_gap_s``,
 #: ``INACTIVE_RANGE_MPS2``): ``cavlc calibrate`` on the shipped ``fig7_feasibility.yaml``
 #: (8 x 8 grid, waiting limit 4 s), 10 samples per cell (640 runs per evaluation), grid
@@ -93,6 +100,34 @@ class Calibration:
     f100_rate: float
     f0_rate: float
     base_overrides: tuple[tuple[str, float], ...] = ()  # e.g. a TCAV acceleration reading
+    f100_bracketed: bool = True  # the T grid's F100 reaches the target from both sides
+    f0_bracketed: bool = True  # at the chosen T, the r grid's F0 does
+
+    @property
+    def bracketed(self) -> bool:
+        """Both targets lie within what the grids reach: a calibration, not a grid edge."""
+        return self.f100_bracketed and self.f0_bracketed
+
+    def misses(self) -> tuple[str, ...]:
+        """What the grids did not bracket, one sentence each (empty when calibrated)."""
+        out = []
+        if not self.f100_bracketed:
+            rates = [e.rate for e in self.f100]
+            grid = [e.value for e in self.f100]
+            out.append(
+                f"F100 = {TARGET_100} is not bracketed: over T = {min(grid):g}..{max(grid):g} s, F100 = "
+                f"{min(rates):.3f}..{max(rates):.3f}; T = {self.time_gap_s:g} s is the closest grid value, not a fit"
+            )
+        if not self.f0_bracketed:
+            at_t = [e for t, e in self.f0 if t == self.time_gap_s]
+            rates = [e.rate for e in at_t] + [e.rate for e in self.refinement]
+            grid = [e.value for e in at_t]
+            out.append(
+                f"F0 = {TARGET_0} is not bracketed at T = {self.time_gap_s:g} s: over r = {min(grid):g}.."
+                f"{max(grid):g} m/s^2, F0 = {min(rates):.3f}..{max(rates):.3f}; r = {self.inactive_range_mps2:g} "
+                "m/s^2 is the closest grid value, not a fit"
+            )
+        return tuple(out)
 
     def overrides(self) -> Overrides:
         return {**_time_gap(self.time_gap_s), **_inactive_range(self.inactive_range_mps2)}
@@ -169,7 +204,7 @@ def calibrate(
     fig7: Scenario,
     *,
     samples: int = 10,
-    time_gaps_s: Sequence[float] = (0.2, 0.25, 0.3, 0.35, 0.4, 0.5),
+    time_gaps_s: Sequence[float] = (0.5, 0.6, 0.8, 1.0, 1.2, 1.5),
     inactive_ranges_mps2: Sequence[float] = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5),
     refine_iterations: int = 5,
     workers: int | None = None,
@@ -180,6 +215,21 @@ def calibrate(
     say = progress or (lambda _: None)
     if fig7.sweep is None:
         raise SweepError(f"scenario {fig7.name!r}: expected the feasibility sweep, found a single scenario")
+    lo_t, hi_t = PLAUSIBLE_TIME_GAP_S
+    outside = [t for t in time_gaps_s if not lo_t <= t <= hi_t]
+    if outside:
+        raise SweepError(
+            f"calibration: expected time gaps inside the plausible band {lo_t:g}..{hi_t:g} s, found "
+            + ", ".join(f"{t:g} s" for t in outside)
+        )
+    d_max = -fig7.limits.d_max_mps2
+    a_max = fig7.limits.a_max_mps2
+    bad_r = [r for r in inactive_ranges_mps2 if not 0.0 < r <= min(d_max, a_max)]
+    if bad_r:
+        raise SweepError(
+            f"calibration: expected inactive ranges in (0, {min(d_max, a_max):g}] m/s^2 (inside limits), found "
+            + ", ".join(f"{r:g} m/s^2" for r in bad_r)
+        )
     base = dict(base_overrides or {})
     cells = 1
     for axis in fig7.sweep.axes:
@@ -188,9 +238,8 @@ def calibrate(
     def rate(variant: str, t: float, r: float | None) -> Evaluation:
         o = {**base, **_time_gap(t), **({} if r is None else _inactive_range(r))}
         value, n = feasibility(fig7, variant, o, samples=samples, workers=workers)
-        say(
-            f"  T = {t:.3f} s" + ("" if r is None else f", r = {r:.3f} m/s^2") + f": F{variant} = {value:.3f} (n = {n})"
-        )
+        at = f"  T = {t:.3f} s" + ("" if r is None else f", r = {r:.3f} m/s^2")
+        say(f"{at}: F[{variant}] = {value:.3f} (n = {n})")
         return Evaluation(t if r is None else r, value, n)
 
     say("F100(T): 100% active")
@@ -208,19 +257,25 @@ def calibrate(
         return ((by_t[t] - TARGET_100) ** 2 + f0_miss(t) ** 2, t)
 
     t_best = min(time_gaps_s, key=loss)
+    f100_rates = [e.rate for e in f100]
+    f100_bracketed = min(f100_rates) <= TARGET_100 <= max(f100_rates)
     at_t = sorted(((e.value, e.rate) for tt, e in f0 if tt == t_best))
     e_best = min((e for tt, e in f0 if tt == t_best), key=lambda e: (abs(e.rate - TARGET_0), e.value))
     below = [r for r, rate in at_t if rate <= TARGET_0]
     above = [r for r, rate in at_t if rate >= TARGET_0]
     lo = max(below) if below else at_t[0][0]
     hi = min(above) if above else at_t[-1][0]
-    say(f"refining r at T = {t_best:.3f} s in [{lo}, {hi}]")
 
     def f0_at(r: float) -> tuple[float, int]:
         e = rate("0%", t_best, r)
         return e.rate, e.n
 
-    r_best, f0_best, refinement = bisect(f0_at, lo, hi, TARGET_0, refine_iterations)
+    f0_bracketed = bool(below) and bool(above)
+    if f0_bracketed:
+        say(f"refining r at T = {t_best:.3f} s in [{lo}, {hi}]")
+        r_best, f0_best, refinement = bisect(f0_at, lo, hi, TARGET_0, refine_iterations)
+    else:  # nothing to bisect: the closest grid value, reported as not bracketed
+        r_best, f0_best, refinement = e_best.value, e_best.rate, ()
     if abs(e_best.rate - TARGET_0) <= abs(f0_best - TARGET_0):
         r_best, f0_best = e_best.value, e_best.rate
     return Calibration(
@@ -234,4 +289,6 @@ def calibrate(
         f100_rate=by_t[t_best],
         f0_rate=f0_best,
         base_overrides=tuple(sorted(base.items())),
+        f100_bracketed=f100_bracketed,
+        f0_bracketed=f0_bracketed,
     )
