@@ -13,7 +13,10 @@ change in speed". Per step, for each CHDV, from the advised input
    Driver Model (:func:`idm_acceleration`) with his initial speed as his
    desired speed; :math:`c = 1` applies the advice as it is;
 2. **comfort**: no more than ``comfort_accel`` in magnitude, and no more than
-   ``comfort_jerk`` times the step away from his last input;
+   ``comfort_jerk`` times the step away from his last input, except when the
+   advice is an emergency (the relaxation ladder's fallback input, level 3:
+   no QP had a solution), which he follows past his comfort as a driver
+   brakes hard when he must;
 3. **execution noise**: plus a seeded :math:`N(0, \sigma^2)` error
    (``execution_noise``), drawn from each run's own stream;
 4. **safety** (``keeps_safe``): whatever 1-3 gave, once keeping out of the
@@ -113,19 +116,22 @@ class Applied:
 def apply(
     advised: FloatArray, own: FloatArray | None, last: FloatArray, table: DriverTable, rows: NDArray[np.int64],
     noise: FloatArray | None, safe_braking: FloatArray | None, comfortable_mps2: float, limits: tuple[float, float],
-    tau_s: float,
+    tau_s: float, emergency: BoolArray | None = None,
 ) -> Applied:  # fmt: skip
     """Steps 1-5 of the module docstring for the runs ``rows`` of ``table``: ``advised`` and ``last`` (the
     input applied last step) are ``(k, 4)``; ``own`` the drivers' own inputs (``None``: all comply fully),
     ``noise`` standard normal draws (``None``: none), ``safe_braking`` :func:`needed_braking` (``None``:
     nobody keeps safe). A driver who keeps safe brakes once keeping out of the buffer needs at least his
-    comfortable deceleration ``comfortable_mps2`` (``drivers.decel``); below it his input stands."""
+    comfortable deceleration ``comfortable_mps2`` (``drivers.decel``); below it his input stands. Where
+    ``emergency`` (``(k, 4)``; ``None``: nowhere) his comfort does not limit the advice."""
     c = table.compliance[rows]
     u = advised.copy() if own is None else np.where(c == 1.0, advised, own + c * (advised - own))
     wanted = u
     comfort_a, comfort_j = table.comfort_accel_mps2[rows], table.comfort_jerk_mps3[rows] * tau_s
     u = np.clip(u, -comfort_a, comfort_a)
     u = np.clip(u, last - comfort_j, last + comfort_j)
+    if emergency is not None:
+        u = np.where(emergency, wanted, u)
     comfort = u != wanted
     if noise is not None:
         u = u + table.noise_mps2[rows] * noise

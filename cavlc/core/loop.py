@@ -54,13 +54,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cavlc.core import dynamics
-from cavlc.core.arrays import FloatArray, IntArray, concat, put, take
+from cavlc.core.arrays import BoolArray, FloatArray, IntArray, concat, put, take
 from cavlc.core.config import ROLES, CooperationProfile, Scenario
 from cavlc.core.drivers import DriverTable, idm_acceleration, is_human, needed_braking
 from cavlc.core.drivers import apply as apply_drivers
 from cavlc.core.fallback import OPTIONS, Choice, Option, choose, eligible
 from cavlc.core.ladder import Solutions, score, solve_ladder
-from cavlc.core.mpc import FOLLOWER, LEADER, ChdvMpc, Problems, required_gap_m
+from cavlc.core.mpc import FOLLOWER, LEADER, ChdvMpc, FarView, Problems, required_gap_m
 from cavlc.core.planner import (
     PlannerParams,
     Plans,
@@ -220,6 +220,7 @@ class _Batch:
         self.profiles: list[CooperationProfile] = []  # the distinct profiles of the batch
         self.p_code = np.zeros((B, 4), dtype=np.int64)  # run, role -> index in profiles
         self.p_lo, self.p_hi = np.zeros((B, 4)), np.zeros((B, 4))  # the profiles' input ranges
+        self.p_jerk = np.full((B, 4), np.inf)  # their drivers' comfort jerk [m/s^3] (inf: none), the MPC's too
         self.drivers = DriverTable.empty(B)  # the humans who drive the CHDVs (cavlc.core.drivers)
         self.human = np.zeros((B, 4), dtype=bool)  # a driver who does more than apply the advice
         self.c_v0 = np.zeros((B, 4))  # each CHDV's initial speed: its driver's desired speed [m/s]
@@ -287,6 +288,8 @@ class _Batch:
             self.cx[i, r], self.cv[i, r] = c.x_m, c.v_mps
             self.c_ids[i, r + 1] = c.id
             self.p_lo[i, r], self.p_hi[i, r] = c.profile.d_max_mps2, c.profile.a_max_mps2
+            jerk = c.profile.comfort_jerk_mps3
+            self.p_jerk[i, r] = np.inf if jerk is None else jerk
             self.drivers.set(i, r, c.profile)
             self.human[i, r], self.c_v0[i, r] = is_human(c.profile), c.v_mps
             if c.profile not in self.profiles:
@@ -384,6 +387,7 @@ class _Batch:
             self._state(idx, other),
             (self.p_lo[idx, role], self.p_hi[idx, role]),
             self.c_aprev[idx, role],
+            self.p_jerk[idx, role],
         )
 
     def _near(
@@ -397,21 +401,24 @@ class _Batch:
             sols[role] = self._solve(pb, role, first, last, fallback)
         return problems, sols
 
-    def _far_response(self, idx: IntArray, side: int, far: int) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    def _far_response(self, idx: IntArray, side: int, far: int) -> FarView:
         """The far CHDV as the near one's secondary-collision rows see it (``controller.far_rows``): its state,
-        the input of its best response, and where it plans to be (``None``: not used)."""
+        the input of its best response, where it plans to be (``None``: not used), and how fast his driver's
+        comfort lets him get to that input (``None``: at once)."""
         state = self._state(idx, far)
+        jerk = self.p_jerk[idx, far]
+        ramp = (self.c_aprev[idx, far], jerk) if np.isfinite(jerk).any() else None
         mode = self.controller.far_rows
         if mode == "physical":
-            return state, np.full(len(idx), self.limits[0] if side == FOLLOWER else self.limits[1]), None
+            return state, np.full(len(idx), self.limits[0] if side == FOLLOWER else self.limits[1]), None, ramp
         response = self.p_lo[idx, far] if side == FOLLOWER else self.p_hi[idx, far]
         if mode == "cooperation":
-            return state, response, None
+            return state, response, None, ramp
         # its MPC's prediction of the last step, one step on (the last position held at its speed), moved to
         # where it is now
         px, pv = self.far_plan_x[idx, far], self.far_plan_v[idx, far]
         on = np.concatenate([px[:, 1:], (px[:, -1] + pv[:, -1] * self.tau)[:, None]], axis=1)
-        return state, response, on + (state[:, 0] - px[:, 0])[:, None]
+        return state, response, on + (state[:, 0] - px[:, 0])[:, None], ramp
 
     def _far(self, idx: IntArray, near: dict[int, Solutions]) -> dict[int, Solutions]:
         out = {}
@@ -425,6 +432,7 @@ class _Batch:
                 (near[near_role].x, near[near_role].v),
                 (self.p_lo[idx, role], self.p_hi[idx, role]),
                 self.c_aprev[idx, role],
+                self.p_jerk[idx, role],
             )
             out[role] = self._solve(pb, role, 0, 1, True)
             self.far_plan_x[idx, role], self.far_plan_v[idx, role] = out[role].x, out[role].v
@@ -718,7 +726,8 @@ class _Batch:
         tau = self.tau
         v = self.v[idx]
         tcav_a = np.maximum(plans.accel, -v / tau)
-        u = self._drive(idx, np.stack([sols[r].U[:, 0] for r in range(4)], axis=1))  # (k, 4), as applied
+        levels = np.stack([sols[r].level for r in range(4)], axis=1)
+        u = self._drive(idx, np.stack([sols[r].U[:, 0] for r in range(4)], axis=1), levels == 3)  # as applied
         tcav_jerk = (tcav_a - self.tcav_a_prev[idx]) / tau
         chdv_jerk = (u - self.c_aprev[idx]) / tau
         cols = self._step_rows(idx, tcav_a, u, tcav_jerk, chdv_jerk, sols, status)
@@ -744,9 +753,10 @@ class _Batch:
         for n in np.flatnonzero(done).tolist():
             self._arrive(int(idx[n]), float(target[n]))
 
-    def _drive(self, idx: IntArray, advised: FloatArray) -> FloatArray:
-        """The inputs the CHDVs' drivers apply, given the advice (:mod:`cavlc.core.drivers`); the advice
-        itself, bit for bit, where a driver only applies it."""
+    def _drive(self, idx: IntArray, advised: FloatArray, emergency: BoolArray) -> FloatArray:
+        """The inputs the CHDVs' drivers apply, given the advice (:mod:`cavlc.core.drivers`; ``emergency``:
+        the ladder's fallback inputs, which comfort does not limit); the advice itself, bit for bit, where a
+        driver only applies it."""
         human = self.human[idx]
         if not human.any():
             return advised
@@ -761,7 +771,7 @@ class _Batch:
             noise = np.stack([self._rng(i).standard_normal(4) for i in idx.tolist()])
         safe = needed_braking(centre - self.buffer, cv - v_lead, t.reaction_s[idx]) if t.keeps_safe[idx].any() else None
         a = apply_drivers(
-            advised, own, self.c_aprev[idx], t, idx, noise, safe, self.idm.decel_mps2, self.limits, self.tau
+            advised, own, self.c_aprev[idx], t, idx, noise, safe, self.idm.decel_mps2, self.limits, self.tau, emergency
         )
         self.comfort_steps[idx] += (a.comfort & human).sum(axis=1)
         self.safety_steps[idx] += (a.safety & human).sum(axis=1)

@@ -79,17 +79,28 @@ class Rows(enum.StrEnum):
     VELOCITY = "velocity"  # s (v_k - vb_k) <= delta_k
     SAME_LANE = "same_lane"  # s (x_k - c_k) <= 0
     SECONDARY = "secondary"  # -s (x_k - e_k) <= 0
+    JERK_UP = "jerk_up"  # u_k <= w+_k: the driver's comfort jerk (profile comfort_jerk)
+    JERK_DOWN = "jerk_down"  # -u_k <= -w-_k
 
     @property
     def state(self) -> str:
-        """The predicted state the family bounds: position ``x`` or speed ``v``."""
+        """What the family bounds: predicted position ``x`` or speed ``v``, or the input ``u``."""
+        if self in (Rows.JERK_UP, Rows.JERK_DOWN):
+            return "u"
         return "v" if self is Rows.VELOCITY else "x"
 
-    @property
-    def sign(self) -> int:
-        """The family's sign relative to ``s``."""
-        return -1 if self is Rows.SECONDARY else 1
+    def signed(self, side: int) -> float:
+        """The sign of the family's rows in ``G``: ``s`` times the family's own (input rows: either side alike)."""
+        if self is Rows.JERK_UP:
+            return 1.0
+        if self is Rows.JERK_DOWN:
+            return -1.0
+        return float(-side if self is Rows.SECONDARY else side)
 
+
+#: The far CHDV as a near one's secondary-collision rows see it: state ``(k, 2)``, best-response input
+#: ``(k,)``, planned positions ``(k, Np)`` or ``None``, and ``(applied input, comfort jerk)`` or ``None``.
+FarView = tuple[FloatArray, FloatArray, "FloatArray | None", "tuple[FloatArray, FloatArray] | None"]
 
 NEAR_ROWS = (Rows.POSITION, Rows.VELOCITY, Rows.SAME_LANE, Rows.SECONDARY)
 FAR_ROWS = (Rows.POSITION, Rows.VELOCITY)
@@ -153,6 +164,9 @@ class ChdvMpc:
         self.Np, self.Nc = t.prediction_horizon, t.control_horizon
         self.Mx, self.Mu = prediction_matrices(self.tau, self.Np, self.Nc)
         self.Sx, self.Sv = self.Mu[0::2], self.Mu[1::2]  # position / speed rows
+        # the input applied at predicted step k = 1..Np (held after Nc): u_{min(k, Nc) - 1}
+        self.Su = np.eye(self.Nc)[np.minimum(np.arange(self.Np), self.Nc - 1)]
+        self.held = np.minimum(np.arange(1, self.Np + 1), self.Nc) * self.tau  # [s] of jerk up to each input
         self.MxX, self.MxV = self.Mx[0::2], self.Mx[1::2]
         self.Q, self.R, self.w_jerk = w.q_tracking, w.r_input, w.jerk
         self.Huu = 2.0 * (
@@ -190,7 +204,29 @@ class ChdvMpc:
         use_gap = (gap_x < cruise) if side == FOLLOWER else (gap_x > cruise)
         return np.where(use_gap, gap_x, cruise), np.where(use_gap, ref_v, x0[:, 1, None])
 
-    def _reachable(self, side: int, x0: FloatArray, v_ref: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    def comfort_envelope(
+        self, u_prev: FloatArray, lo: FloatArray, hi: FloatArray, jerk: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        r"""The inputs a driver who takes no more than ``jerk`` [m/s^3] can be advised, per run and predicted
+        step ``k = 1..Np``: :math:`u_{k-1} \in [w^-_k, w^+_k]`, :math:`w^\pm_k = {\rm clip}(u_{\rm prev}
+        \pm J \tau \min(k, N_c), lo, hi)` (inputs after ``Nc`` held; ``u_prev`` the input applied last
+        step). Every input sequence whose steps change by at most ``J tau`` lies inside; clipped to the
+        range, the envelope always meets it. ``jerk`` = inf: the range itself. ``(w^-, w^+)``, ``(k, Np)``."""
+        reach = jerk[:, None] * self.held[None, :]
+        lo2, hi2 = lo[:, None], hi[:, None]
+        down: FloatArray = np.clip(u_prev[:, None] - reach, lo2, hi2)
+        up: FloatArray = np.clip(u_prev[:, None] + reach, lo2, hi2)
+        return down, up
+
+    def _reachable(
+        self,
+        side: int,
+        x0: FloatArray,
+        v_ref: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        envelope: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+    ) -> FloatArray:
         """The velocity-row bounds, clipped to what the profile's input range (``lo``, ``hi`` per run) reaches.
 
         A follower already faster than its reference cannot be slower than
@@ -198,15 +234,40 @@ class ChdvMpc:
         ``v0 + a_max k tau``: with ``controller.reachable_velocity_rows`` the
         hard velocity rows ask for the reachable speed closest to the
         reference (full braking / acceleration until it is met) instead of
-        being infeasible from the current state alone.
+        being infeasible from the current state alone. ``envelope``: ``(jerk,
+        w-, w+)`` of :meth:`comfort_envelope`; where a run's ``jerk`` is finite
+        the reachable speed is the envelope's (braking, accelerating, as fast
+        as the comfort jerk lets), ``v0 + tau sum w``.
         """
         if not self.reachable_rows:
             return v_ref.copy()
+        v0 = x0[:, 1, None]
+        reach = v0 + (lo if side == FOLLOWER else hi)[:, None] * self.k_t
+        if envelope is not None:
+            jerk, down, up = envelope
+            ramped = v0 + self.tau * np.cumsum(down if side == FOLLOWER else up, axis=1)
+            reach = np.where(np.isfinite(jerk)[:, None], ramped, reach)
         if side == FOLLOWER:
-            out: FloatArray = np.maximum(v_ref, x0[:, 1, None] + lo[:, None] * self.k_t + REACH_TOL_MPS)
+            out: FloatArray = np.maximum(v_ref, reach + REACH_TOL_MPS)
         else:
-            out = np.minimum(v_ref, x0[:, 1, None] + hi[:, None] * self.k_t - REACH_TOL_MPS)
+            out = np.minimum(v_ref, reach - REACH_TOL_MPS)
         return out
+
+    def _comfort(
+        self, u_prev: FloatArray, input_range: tuple[FloatArray, FloatArray], jerk: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """``(jerk, w-, w+)`` where some run's driver has a comfort jerk, else ``None`` (no input rows)."""
+        if jerk is None or not np.isfinite(jerk).any():
+            return None
+        return (jerk, *self.comfort_envelope(u_prev, *input_range, jerk))
+
+    @staticmethod
+    def _with_comfort(
+        bounds: dict[Rows, FloatArray], envelope: tuple[FloatArray, FloatArray, FloatArray] | None
+    ) -> dict[Rows, FloatArray]:
+        if envelope is not None:
+            bounds[Rows.JERK_UP], bounds[Rows.JERK_DOWN] = envelope[2], envelope[1]
+        return bounds
 
     def near_problems(
         self,
@@ -217,16 +278,21 @@ class ChdvMpc:
         x0: FloatArray,
         lane_y: FloatArray,
         tcav: tuple[FloatArray, FloatArray, FloatArray],
-        far: tuple[FloatArray, FloatArray, FloatArray | None],
+        far: FarView,
         other0: FloatArray,
         input_range: tuple[FloatArray, FloatArray],
         u_prev: FloatArray,
+        comfort_jerk: FloatArray | None = None,
     ) -> Problems:
         """J1 (eqs. 9-14) for FHDV1 or PHDV1 given the TCAV's predicted ``(x, v, y)`` (each ``(k, Np)``).
 
+        ``comfort_jerk``: each run's driver's comfort jerk [m/s^3] (inf: none); where finite, the
+        ``JERK_UP``/``JERK_DOWN`` rows keep the inputs in his :meth:`comfort_envelope` and the velocity
+        rows ask only for what it reaches (docs/model.md 3.19).
         ``far``: the far CHDV behind (ahead): its state ``(k, 2)``, the input of its best response
-        ``(k,)`` and where it plans to be ``(k, Np)`` (``None`` or NaN rows: not known), for the
-        :meth:`secondary_collision_rows`. ``other0``: the other near CHDV across the gap, ``(k, 2)``.
+        ``(k,)``, where it plans to be ``(k, Np)`` (``None`` or NaN rows: not known) and its ramp
+        (applied input, comfort jerk; ``None``: none), for the :meth:`secondary_collision_rows`.
+        ``other0``: the other near CHDV across the gap, ``(k, 2)``.
         The ``SAME_LANE`` rows keep each near CHDV on its side of the midpoint of the two near CHDVs'
         constant-speed predictions by half of ``2R + margin`` (not in the paper, where both are tied to
         the TCAV by hard rows; relaxation unties them and they could meet in the gap); FHDV1 also keeps
@@ -243,16 +309,23 @@ class ChdvMpc:
         same_lane = mid - side * 0.5 * apart
         if side == FOLLOWER:  # FHDV1 does not count on PHDV1 keeping its half: it stays out of its buffer
             same_lane = np.minimum(same_lane, other0[:, 0, None] + other0[:, 1, None] * self.k_t - apart)
+        envelope = self._comfort(u_prev, input_range, comfort_jerk)
         bounds = {
             Rows.POSITION: position,
-            Rows.VELOCITY: self._reachable(side, x0, tv, *input_range),
+            Rows.VELOCITY: self._reachable(side, x0, tv, *input_range, envelope),
             Rows.SAME_LANE: same_lane,
             Rows.SECONDARY: self.secondary_collision_rows(side, *far),
         }
+        bounds = self._with_comfort(bounds, envelope)
         return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
 
     def secondary_collision_rows(
-        self, side: int, far0: FloatArray, response: FloatArray, plan: FloatArray | None = None
+        self,
+        side: int,
+        far0: FloatArray,
+        response: FloatArray,
+        plan: FloatArray | None = None,
+        ramp: tuple[FloatArray, FloatArray] | None = None,
     ) -> FloatArray:
         r"""Eqs. 13-4 / 14-4 over the whole horizon, as position rows ``e_k`` (``(k, Np)``).
 
@@ -265,7 +338,10 @@ class ChdvMpc:
         :math:`x_k \ge \hat x^b_k + l_2`, PHDV1 :math:`x_k \le \hat x^b_k - l_2`.
         At ``k = 1`` this is exactly the paper's bound on the first input; the
         later rows stop the near CHDV from braking (or accelerating) into a far
-        one that closes faster than one step can show. Where ``plan`` is known
+        one that closes faster than one step can show. ``ramp``: the far
+        CHDV's applied input and its driver's comfort jerk per run; where the
+        jerk is finite his response is reached at that jerk from the input he
+        applies (:meth:`ramped_response`), not at once. Where ``plan`` is known
         (``controller.far_rows: planned``), :math:`\hat x^b` is where the far
         CHDV plans to be instead.
         """
@@ -275,9 +351,28 @@ class ChdvMpc:
         with np.errstate(divide="ignore", invalid="ignore"):  # the braking far CHDV stops, it does not reverse
             t = np.where((u < 0.0) & (fv > 0.0), np.minimum(t, fv / -u), t)
         best: FloatArray = fx + fv * t + 0.5 * u * t * t
+        if ramp is not None and np.isfinite(ramp[1]).any():
+            best = np.where(np.isfinite(ramp[1])[:, None], self.ramped_response(far0, response, *ramp), best)
         if plan is not None:
             best = np.where(np.isnan(plan), best, plan)
         out: FloatArray = best + side * self.l2
+        return out
+
+    def ramped_response(self, far0: FloatArray, response: FloatArray, a0: FloatArray, jerk: FloatArray) -> FloatArray:
+        """Positions ``(k, Np)`` of a CHDV whose input goes from ``a0`` toward ``response`` [m/s^2] at ``jerk``
+        [m/s^3] (held there), by the double integrator step by step; braking, it stops at 0 m/s."""
+        steps = self.tau * np.arange(1, self.Np + 1)[None, :]
+        a, r, j = a0[:, None], response[:, None], jerk[:, None]
+        u_all = np.where(r < a, np.maximum(r, a - j * steps), np.minimum(r, a + j * steps))
+        x, v = far0[:, 0].copy(), far0[:, 1].copy()
+        out = np.empty((len(far0), self.Np))
+        for k in range(self.Np):
+            u = u_all[:, k]
+            stops = v + u * self.tau < 0.0  # only when braking
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = np.where(stops, x + v * v / (-2.0 * u), x + v * self.tau + 0.5 * u * self.tau**2)
+            v = np.where(stops, 0.0, v + u * self.tau)
+            out[:, k] = x
         return out
 
     def far_problems(
@@ -290,12 +385,19 @@ class ChdvMpc:
         near: tuple[FloatArray, FloatArray],
         input_range: tuple[FloatArray, FloatArray],
         u_prev: FloatArray,
+        comfort_jerk: FloatArray | None = None,
     ) -> Problems:
-        """J2 (eqs. 15-19) for FHDV2 or PHDV2 given the near CHDV's predicted ``(x, v)`` (same lane)."""
+        """J2 (eqs. 15-19) for FHDV2 or PHDV2 given the near CHDV's predicted ``(x, v)`` (same lane);
+        ``comfort_jerk`` as in :meth:`near_problems`."""
         nx, nv = near
         gap = required_gap_m(self.l2, self.radius, self.margin)
         xr, vr = self._tracking(side, x0, nx - side * (gap + self.extra), nv)
-        bounds = {Rows.POSITION: nx - side * gap, Rows.VELOCITY: self._reachable(side, x0, nv, *input_range)}
+        envelope = self._comfort(u_prev, input_range, comfort_jerk)
+        bounds = {
+            Rows.POSITION: nx - side * gap,
+            Rows.VELOCITY: self._reachable(side, x0, nv, *input_range, envelope),
+        }
+        bounds = self._with_comfort(bounds, envelope)
         return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
 
     def _u_prev(self, u_prev: FloatArray) -> FloatArray | None:
@@ -333,8 +435,9 @@ class ChdvMpc:
         key = (side, rows)
         cached = self._free.get(key)
         if cached is None:
-            M = np.vstack([self.MxX if family.state == "x" else self.MxV for family in rows])
-            sign = np.concatenate([np.full(self.Np, float(family.sign * side)) for family in rows])
+            free = {"x": self.MxX, "v": self.MxV, "u": np.zeros_like(self.MxX)}
+            M = np.vstack([free[family.state] for family in rows])
+            sign = np.concatenate([np.full(self.Np, family.signed(side)) for family in rows])
             M.flags.writeable = sign.flags.writeable = False
             cached = self._free[key] = (M, sign)
         return cached
@@ -349,7 +452,7 @@ class ChdvMpc:
         G = np.zeros((len(key.rows) * Np, n))
         for b, family in enumerate(key.rows):
             block = slice(b * Np, (b + 1) * Np)
-            G[block, :Nc] = family.sign * key.side * (self.Sx if family.state == "x" else self.Sv)
+            G[block, :Nc] = family.signed(key.side) * {"x": self.Sx, "v": self.Sv, "u": self.Su}[family.state]
             if family is Rows.VELOCITY and nv:
                 G[b * Np : b * Np + nv, Nc : Nc + nv] = -np.eye(nv)
             if family is Rows.POSITION and npos:
@@ -398,12 +501,17 @@ class ChdvMpc:
         out: list[tuple[IntArray, QPGroup]] = []
         for sel, c in parts:
             prof = profiles[c]
+            one = len(parts) == 1
+            families, h_part = pb.rows, (h if one else h[sel])
+            if prof.comfort_jerk_mps3 is None and Rows.JERK_UP in pb.bounds:  # his QP has no input rows
+                keep = [b for b, family in enumerate(pb.rows) if family.state != "u"]
+                families = tuple(pb.rows[b] for b in keep)
+                h_part = h_part[:, np.concatenate([np.arange(b * Np, (b + 1) * Np) for b in keep])]
             nv = Np if level >= 1 else (Nc if prof.velocity == "soft" else 0)
-            key = StructureKey(pb.side, pb.rows, nv, npos, prof.slack_weight, pb.u_prev is not None)
+            key = StructureKey(pb.side, families, nv, npos, prof.slack_weight, pb.u_prev is not None)
             st = self.structure(key)
             lb, ub = self.input_bounds(key, prof, clip=level >= 2)
-            one = len(parts) == 1
             q = np.zeros((len(sel), st.n))
             q[:, :Nc] = q_u if one else q_u[sel]
-            out.append((sel, QPGroup(st, q, h if one else h[sel], lb, ub, (owners if one else owners[sel]).tolist())))
+            out.append((sel, QPGroup(st, q, h_part, lb, ub, (owners if one else owners[sel]).tolist())))
         return out

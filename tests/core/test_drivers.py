@@ -14,6 +14,7 @@ from cavlc.core import dynamics
 from cavlc.core.config import CavStart, CooperationProfile, Drivers, Scenario, builtin_profiles
 from cavlc.core.drivers import DriverTable, apply, idm_acceleration, is_human, needed_braking
 from cavlc.core.loop import run_batch, run_scenario
+from cavlc.core.records import RunResult
 from cavlc.core.safety import check_trace
 
 IDM = Drivers()
@@ -99,9 +100,9 @@ def test_needed_braking_matches_the_leaders_speed_within_the_room(room: float, d
 
 def closing_follower(safe: bool) -> Scenario:
     """FHDV2 12 m behind FHDV1 (bumper to bumper) and 8 m/s faster; both drivers take no more than 1 m/s^2
-    from the advice, for comfort, so that FHDV1 cannot flee: only FHDV2 braking harder than his comfort
-    allows keeps him out of FHDV1's buffer."""
-    driver = replace(builtin_profiles()[1], comfort_accel_mps2=1.0, keeps_safe=safe)
+    from the advice, for comfort. Their MPCs have the active range, so FHDV2's advice is a QP's (harder than
+    1 m/s^2), not an emergency input, until it runs out of room."""
+    driver = replace(builtin_profiles()[0], comfort_accel_mps2=1.0, keeps_safe=safe)
     profs = (*builtin_profiles(), replace(driver, name="comfy"))
     over = {
         "FHDV2": {"position_m": -40.0, "speed_mps": 33.0, "cooperation": "comfy"},
@@ -114,19 +115,23 @@ def closing_follower(safe: bool) -> Scenario:
     return Scenario(name="closing", lane_changes=(lc,), cav=CavStart(speed_mps=25.0), cooperation=profs, timing=timing)
 
 
+def closest(run: RunResult, a: str, b: str) -> float:
+    """The smallest centre distance [m] of two vehicles (same lane) over the run."""
+    cols = run.trace_columns()
+    xa, xb = (cols["x"][cols["vehicle"] == name] for name in (a, b))
+    return float(np.min(np.abs(xa - xb)))
+
+
 def test_a_driver_who_keeps_safe_brakes_harder_than_his_comfort_allows() -> None:
-    """The safety layer is every driver's and overrides his comfort: he brakes as hard as keeping out needs."""
+    """The safety layer is every driver's and overrides his comfort: where his advice, limited by his comfort,
+    leaves him closing on FHDV1, he brakes as hard as keeping out of its buffer needs, at once."""
     unsafe, safe = run_scenario(closing_follower(False)), run_scenario(closing_follower(True))
-    contacts = [
-        check_trace(r.trace_columns(), closing_follower(s)).of_kind("buffer_contact")
-        for r, s in ((unsafe, False), (safe, True))
-    ]
-    assert any(v.vehicles == ("lc0.FHDV2", "lc0.FHDV1") for v in contacts[0])  # without it, he runs into FHDV1's buffer
-    assert not any("FHDV2" in v.vehicles[0] + v.vehicles[1] for v in contacts[1])
-    assert safe.outcomes[0].safety_brakes > 0 and unsafe.outcomes[0].safety_brakes == 0
-    cols = safe.trace_columns()
-    a = cols["a"][cols["vehicle"] == "lc0.FHDV2"]
-    assert a.min() < -1.5  # harder than his comfort limit
+    a_unsafe, a_safe = (r.trace_columns()["a"][r.trace_columns()["vehicle"] == "lc0.FHDV2"] for r in (unsafe, safe))
+    assert a_unsafe[0] == -1.0 and unsafe.outcomes[0].safety_brakes == 0  # his comfort limits the advice
+    assert a_safe[0] < -1.5 and safe.outcomes[0].safety_brakes > 0  # harder than his comfort limit
+    assert closest(safe, "lc0.FHDV2", "lc0.FHDV1") > closest(unsafe, "lc0.FHDV2", "lc0.FHDV1")
+    contacts = check_trace(safe.trace_columns(), closing_follower(True)).of_kind("buffer_contact")
+    assert not any("FHDV2" in v.vehicles[0] + v.vehicles[1] for v in contacts)
     assert safe.outcomes[0].comfort_limited > 0
 
 

@@ -75,7 +75,7 @@ def near(
     hi = np.array([PROFILES[c].a_max_mps2 for c in codes])
     u = np.broadcast_to(np.asarray(u_prev, dtype=np.float64), (k,)).copy()
     response = np.full(k, SC.limits.d_max_mps2 if side == FOLLOWER else SC.limits.a_max_mps2)  # far_rows: physical
-    far = (far0, response, None)
+    far = (far0, response, None, None)
     return mpc.near_problems(role, side, np.arange(k), codes, x0, np.full(k, LANE_Y), tcav, far, other0, (lo, hi), u)
 
 

@@ -78,7 +78,7 @@ def chdv_groups() -> list[QPGroup]:
         hi = np.array([profiles[c].a_max_mps2 for c in code])
         far0 = x0 + np.array([-side * 25.0, 0.0])
         other0 = x0 + np.array([side * 25.0, 0.0])
-        far = (far0, np.full(k, -5.08 if side == 1 else 5.08), None)
+        far = (far0, np.full(k, -5.08 if side == 1 else 5.08), None, None)
         pb = mpc.near_problems(
             role, side, np.arange(k), code, x0, np.full(k, 3.7), (tx, tv, ty), far, other0, (lo, hi), np.zeros(k)
         )
