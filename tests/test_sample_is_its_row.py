@@ -72,6 +72,7 @@ def test_a_sample_run_alone_is_its_row_and_its_trace(
         "min_center_distance_m": min(distances),
         "max_abs_jerk_mps3": max(lc["max_abs_jerk_mps3"] for lc in lcs),
         "tcav_max_abs_jerk_mps3": max(lc["tcav_max_abs_jerk_mps3"] for lc in lcs),
+        "max_abs_accel_mps2": max(lc["max_abs_accel_mps2"] for lc in lcs),
         "qp_solved": sum(lc["qp_solved"] for lc in lcs),
         "solver_failures": sum(lc["qp_failed"] for lc in lcs),
         "relaxations": sum(lc["relaxations"] for lc in lcs),

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from cavlc.experiments.stats import Z95, mean, rate, wilson_interval
+from cavlc.experiments.stats import Z95, mean, rate, spread, wilson_interval
 
 
 def closed_form(k: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -47,3 +47,10 @@ def test_rate_ignores_nulls_and_mean_uses_sample_std() -> None:
     m = mean([1.0, 2.0, 3.0, None])
     assert (m.mean, m.std, m.n) == (2.0, 1.0, 3)
     assert mean([]).mean is None and mean([4.0]).std is None
+
+
+def test_spread_is_the_median_and_95th_percentile_of_the_known_values() -> None:
+    """Linear interpolation between order statistics: of 1..21 the median is 11 and the 95th percentile 20."""
+    got = spread([float(x) for x in range(21, 0, -1)] + [None, math.nan])
+    assert (got.p50, got.p95, got.n) == (11.0, 20.0, 21)
+    assert spread([2.0]).p95 == 2.0 and spread([None]).n == 0 and spread([]).p50 is None

@@ -270,3 +270,12 @@ def test_reproduce_writes_the_paper_comparison(tmp_path: Path, monkeypatch: pyte
         assert (tmp_path / name / "total_time.svg").exists() and (tmp_path / name / "cells.json").exists()
     assert (tmp_path / "fig10" / "comparison.png").exists()
     assert "fig7/feasibility.png" in text
+    # CHDV comfort per pattern: each sample's largest |jerk| and |accel|, median <= 95th percentile
+    assert set(doc["comfort"]) == {"fig7_feasibility", "fig9_bilane", "fig10_location"}
+    fig7 = doc["comfort"]["fig7_feasibility"]
+    assert set(fig7["variants"]) == set(doc["feasibility"]) and set(fig7["thresholds"]) >= {"active", "inactive"}
+    for v in fig7["variants"].values():
+        assert 0.0 <= v["jerk_mps3"]["p50"] <= v["jerk_mps3"]["p95"]
+        assert 0.0 < v["accel_mps2"]["p50"] <= v["accel_mps2"]["p95"] <= 5.08 + 1e-9
+        assert v["jerk_mps3"]["n"] == 4 and v["comfort_limited"] == v["safety_brakes"] == 0  # defaults: none
+    assert "CHDV comfort per pattern" in text and "| fig9_bilane | 50/100 |" in text

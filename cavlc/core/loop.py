@@ -236,6 +236,7 @@ class _Batch:
         self.qp_solved, self.qp_failed = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         self.relaxations, self.fallbacks = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         self.jerk_chdv, self.jerk_tcav = np.zeros(B), np.zeros(B)
+        self.accel_chdv = np.zeros(B)  # largest |input| a CHDV applied [m/s^2]
         self.spent = np.zeros((B, 4, 3))  # this step's QPs, iterations and solve time per role (observers)
         self.outcomes: list[list[LaneChangeOutcome]] = [[] for _ in range(B)]
         self.events: list[list[Event]] = [[] for _ in range(B)]
@@ -302,7 +303,7 @@ class _Batch:
         self.phase[i], self.wait_steps[i], self.abort_end[i] = WAITING, 0, math.nan
         self.min_dist[i] = math.inf
         self.qp_solved[i] = self.qp_failed[i] = self.relaxations[i] = self.fallbacks[i] = 0
-        self.jerk_chdv[i] = self.jerk_tcav[i] = 0.0
+        self.jerk_chdv[i] = self.jerk_tcav[i] = self.accel_chdv[i] = 0.0
         self.comfort_steps[i] = self.safety_steps[i] = 0
         self.far_plan_x[i] = self.far_plan_v[i] = np.nan
 
@@ -346,6 +347,7 @@ class _Batch:
         out.qp_solved, out.qp_failed = int(self.qp_solved[i]), int(self.qp_failed[i])
         out.relaxations, out.fallbacks = int(self.relaxations[i]), int(self.fallbacks[i])
         out.max_abs_jerk_mps3, out.tcav_max_abs_jerk_mps3 = float(self.jerk_chdv[i]), float(self.jerk_tcav[i])
+        out.max_abs_accel_mps2 = float(self.accel_chdv[i])
         out.comfort_limited, out.safety_brakes = int(self.comfort_steps[i]), int(self.safety_steps[i])
         sc, j = self.scs[i], int(self.lc[i])
         if out.status == "completed":
@@ -736,6 +738,7 @@ class _Batch:
             self._observe(idx, plans, sols, cols)
         self.jerk_tcav[idx] = np.maximum(self.jerk_tcav[idx], np.abs(tcav_jerk))
         self.jerk_chdv[idx] = np.maximum(self.jerk_chdv[idx], np.abs(chdv_jerk).max(axis=1))
+        self.accel_chdv[idx] = np.maximum(self.accel_chdv[idx], np.abs(u).max(axis=1))
         self.tcav_a_prev[idx] = tcav_a
         on_path = (self.phase[idx] != WAITING) & plans.has_path
         self.x[idx], self.y[idx], self.v[idx], self.heading[idx] = advance(

@@ -138,6 +138,7 @@ class LaneChangeOutcome:
     min_center_distance_m: dict[str, float] = field(default_factory=dict)  # role -> min TCAV distance [m]
     max_abs_jerk_mps3: float = 0.0  # over this lane change's CHDVs [m/s^3]
     tcav_max_abs_jerk_mps3: float = 0.0
+    max_abs_accel_mps2: float = 0.0  # the largest |input| its CHDVs applied [m/s^2]
     qp_solved: int = 0
     qp_failed: int = 0
     relaxations: int = 0  # applied CHDV solutions above level 0

@@ -241,7 +241,62 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
             "trace check, over every sample of the three sweeps",
         },
         "grids": {s.plan.base.name: grid_text(s.plan) for s in (fig7, fig9, fig10)},
+        "comfort": {s.plan.base.name: comfort_summary(s) for s in (fig7, fig9, fig10)},
     }
+
+
+def comfort_summary(s: SweepSummary) -> dict[str, Any]:
+    """Per pattern: the median and 95th percentile of each sample's largest CHDV |jerk| and |acceleration|,
+    how often the drivers' comfort limited the advice and their safety layer braked; and the profiles'
+    comfort thresholds (``None``: none)."""
+    return {
+        "thresholds": {
+            p.name: {"comfort_jerk_mps3": p.comfort_jerk_mps3, "comfort_accel_mps2": p.comfort_accel_mps2}
+            for p in s.plan.base.cooperation
+        },
+        "variants": {
+            v.variant: {
+                "jerk_mps3": {"p50": v.jerk_mps3.p50, "p95": v.jerk_mps3.p95, "n": v.jerk_mps3.n},
+                "accel_mps2": {"p50": v.accel_mps2.p50, "p95": v.accel_mps2.p95, "n": v.accel_mps2.n},
+                "comfort_limited": v.comfort_limited,
+                "safety_brakes": v.safety_brakes,
+            }
+            for v in s.variants
+        },
+    }
+
+
+def _comfort_lines(comfort: dict[str, Any]) -> list[str]:
+    def num(x: float | None) -> str:
+        return "n/a" if x is None else f"{x:.2f}"
+
+    lines = [
+        "CHDV comfort per pattern: of each sample's largest |jerk| and |acceleration| (CHDVs, as applied), the",
+        "median and the 95th percentile; CHDV-steps where a driver's comfort limited the advice, and where his",
+        "safety layer braked.",
+        "",
+        "| sweep | pattern | \\|jerk\\| median / 95th [m/s^3] | \\|accel\\| median / 95th [m/s^2] "
+        "| comfort limited | safety brakes |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for sweep, c in comfort.items():
+        for name, v in c["variants"].items():
+            j, a = v["jerk_mps3"], v["accel_mps2"]
+            lines.append(
+                f"| {sweep} | {name} | {num(j['p50'])} / {num(j['p95'])} | {num(a['p50'])} / {num(a['p95'])} "
+                f"| {v['comfort_limited']} | {v['safety_brakes']} |"
+            )
+    thresholds = next(iter(comfort.values()))["thresholds"] if comfort else {}
+    lines += [
+        "",
+        "Comfort thresholds of the cooperation profiles (`comfort_jerk`, `comfort_accel`; none: not limited): "
+        + "; ".join(
+            f"{name} {num(t['comfort_jerk_mps3'])} m/s^3, {num(t['comfort_accel_mps2'])} m/s^2".replace("n/a", "none")
+            for name, t in thresholds.items()
+        )
+        + ".",
+    ]
+    return lines
 
 
 def _by_axis(
@@ -446,6 +501,8 @@ def reproduction_report(
         "First-try feasibility (no waiting-adjusting): "
         + ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} n/a" for k, v in doc["feasibility_first_try"].items())
         + ".",
+        "",
+        *_comfort_lines(doc.get("comfort", {})),
         "",
         f"Errors (samples where the model raised): {doc['errors']}.",
         "",

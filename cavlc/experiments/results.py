@@ -33,6 +33,7 @@ Columns (SI units; null where a value does not apply):
 ``over_10s_or_failed``     ``total_time_s > 10`` or not completed
 ``min_center_distance_m``  smallest TCAV-CHDV centre distance over the run [m]
 ``max_abs_jerk_mps3``      largest CHDV |jerk| [m/s^3]; ``tcav_max_abs_jerk_mps3`` the TCAV's
+``max_abs_accel_mps2``     largest |acceleration| a CHDV applied [m/s^2]
 ``solver_failures``        QPs without a solution (``qp_failed``); also ``qp_solved``,
                            ``relaxations``, ``fallbacks``
 ``comfort_limited``        CHDV-steps whose driver's comfort limited the advice;
@@ -98,6 +99,7 @@ def results_schema(axis_fields: Sequence[str]) -> pa.Schema:
         ("min_center_distance_m", f64),
         ("max_abs_jerk_mps3", f64),
         ("tcav_max_abs_jerk_mps3", f64),
+        ("max_abs_accel_mps2", f64),
         ("qp_solved", i64),
         ("solver_failures", i64),
         ("relaxations", i64),

@@ -25,6 +25,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 #: z of a two-sided 95% interval.
 Z95 = 1.959963984540054
 #: The paper's threshold of an acceptable bi-lane total time [s].
@@ -95,6 +97,24 @@ def mean(values: Sequence[float | None]) -> Mean:
     return Mean(m, sd, n)
 
 
+@dataclass(frozen=True)
+class Spread:
+    """Median and 95th percentile (linear interpolation) of a per-sample quantity, over the samples that
+    have it."""
+
+    p50: float | None
+    p95: float | None
+    n: int
+
+
+def spread(values: Sequence[float | None]) -> Spread:
+    xs = [float(x) for x in values if x is not None and not math.isnan(float(x))]
+    if not xs:
+        return Spread(None, None, 0)
+    p50, p95 = np.percentile(xs, [50.0, 95.0])
+    return Spread(float(p50), float(p95), len(xs))
+
+
 # --------------------------------------------------------------------------- aggregation
 
 Columns = dict[str, list[Any]]
@@ -145,6 +165,11 @@ class CellStats:
             "safety_violations": self.safety_violations,
             "solver_failures": self.solver_failures,
         }
+
+
+def column(cols: Columns, name: str) -> list[Any]:
+    """A column, or nulls where the results predate it (a sweep resumed from an older version)."""
+    return cols[name] if name in cols else [None] * len(cols["variant_index"])
 
 
 def columns_of(table: Any) -> Columns:
@@ -202,6 +227,10 @@ class VariantSummary:
     mean_waiting_time_s: Mean
     collisions: int  # safety violations (check_trace) over every sample
     solver_failures: int
+    jerk_mps3: Spread = Spread(None, None, 0)  # of each sample's largest CHDV |jerk|
+    accel_mps2: Spread = Spread(None, None, 0)  # of each sample's largest CHDV |acceleration|
+    comfort_limited: int = 0  # CHDV-steps whose driver's comfort limited the advice
+    safety_brakes: int = 0  # CHDV-steps whose driver's safety layer braked
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -232,6 +261,10 @@ def variant_summaries(cols: Columns, cells: Sequence[CellStats], variants: Seque
                 mean_waiting_time_s=mean([cols["waiting_time_s"][i] for i in ok]),
                 collisions=sum(int(cols["safety_violations"][i] or 0) for i in ok),
                 solver_failures=sum(int(cols["solver_failures"][i] or 0) for i in ok),
+                jerk_mps3=spread([cols["max_abs_jerk_mps3"][i] for i in ok]),
+                accel_mps2=spread([column(cols, "max_abs_accel_mps2")[i] for i in ok]),
+                comfort_limited=sum(int(column(cols, "comfort_limited")[i] or 0) for i in ok),
+                safety_brakes=sum(int(column(cols, "safety_brakes")[i] or 0) for i in ok),
             )
         )
     return out

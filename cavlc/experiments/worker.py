@@ -75,6 +75,7 @@ def outcome_columns(result: RunResult, violations: dict[str, int]) -> Row:
         "min_center_distance_m": min(distances) if distances else None,
         "max_abs_jerk_mps3": max((float(o.max_abs_jerk_mps3) for o in oc), default=None),
         "tcav_max_abs_jerk_mps3": max((float(o.tcav_max_abs_jerk_mps3) for o in oc), default=None),
+        "max_abs_accel_mps2": max((float(o.max_abs_accel_mps2) for o in oc), default=None),
         "qp_solved": sum(o.qp_solved for o in oc),
         "solver_failures": sum(o.qp_failed for o in oc),
         "relaxations": sum(o.relaxations for o in oc),

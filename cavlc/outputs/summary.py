@@ -83,6 +83,7 @@ def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyRep
                 },
                 "max_abs_jerk_mps3": _num(o.max_abs_jerk_mps3),
                 "tcav_max_abs_jerk_mps3": _num(o.tcav_max_abs_jerk_mps3),
+                "max_abs_accel_mps2": _num(o.max_abs_accel_mps2),
                 "qp_solved": o.qp_solved,
                 "qp_failed": o.qp_failed,
                 "relaxations": o.relaxations,
