@@ -35,6 +35,15 @@ app = typer.Typer(
 
 EXIT_BAD_INPUT = 2
 
+PresetOption = Annotated[
+    str | None,
+    typer.Option(
+        "--preset",
+        help="Answer the model's readings (traffic, drivers, far rows, ...) as this preset does; "
+        "'cavlc readings' lists them.",
+    ),
+]
+
 
 def _summary(path: str) -> str:
     from cavlc.scenario import load_scenario
@@ -104,6 +113,7 @@ def run(
             "differs from run to run (without it, two runs of a scenario give equal recordings).",
         ),
     ] = False,
+    preset: PresetOption = None,
 ) -> None:
     """Run the closed-loop cooperative MPC on a scenario and print a summary per lane change.
 
@@ -132,6 +142,7 @@ def run(
         for d in exc.diagnostics:
             typer.echo(d.format(), err=True)
         raise typer.Exit(EXIT_BAD_INPUT) from None
+    scenario = _with_preset(scenario, preset)
     if sample is not None:
         scenario = _sample_of(scenario, sample)
 
@@ -160,6 +171,21 @@ def run(
             from cavlc.outputs.recording import spawn_viewer
 
             typer.echo(spawn_viewer(recorded), err=as_json)
+
+
+def _with_preset(scenario: Scenario, name: str | None) -> Scenario:
+    """``scenario`` with the model readings (those of every sweep) of preset ``name``; exit 2 if unknown."""
+    if name is None:
+        return scenario
+    from cavlc.experiments.plan import SweepError
+    from cavlc.experiments.readings import apply_readings
+    from cavlc.experiments.readings import preset as find_preset
+
+    try:
+        return apply_readings(scenario, None, dict(find_preset(name).choices))
+    except SweepError as exc:
+        typer.echo(f"error: --preset: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
 
 
 def _sample_of(scenario: Scenario, sample_id: str) -> Scenario:
@@ -258,6 +284,7 @@ def sweep(
         Path | None, typer.Option("--out", help="Results directory (default: results/NAME).", metavar="DIR")
     ] = None,
     resume: ResumeOption = False,
+    preset: PresetOption = None,
 ) -> None:
     """Run a Monte Carlo sweep: results.parquet, summary.json, figures and report.md in DIR.
 
@@ -267,7 +294,7 @@ def sweep(
     from cavlc.experiments.plan import plan_sweep
     from cavlc.experiments.session import sweep_and_report
 
-    scenario = _load_sweep(sweep_file)
+    scenario = _with_preset(_load_sweep(sweep_file), preset)
     plan = plan_sweep(scenario)
     out = out or Path("results") / scenario.name
     with _sweep_errors(out):
@@ -306,15 +333,63 @@ def reproduce(
     scenarios: Annotated[
         Path | None, typer.Option("--scenarios", help="Where the shipped sweeps are (default: the repository's).")
     ] = None,
+    preset: Annotated[
+        str | None,
+        typer.Option("--preset", help="Answer every reading as this preset does (cavlc readings lists them)."),
+    ] = None,
+    reading: Annotated[
+        list[str] | None,
+        typer.Option("--reading", help="NAME=CHOICE: answer one reading so (over --preset); repeatable."),
+    ] = None,
+    sensitivity: Annotated[
+        bool,
+        typer.Option("--sensitivity", help="Move one reading at a time away from the baseline; report each number."),
+    ] = False,
+    vary: Annotated[
+        list[str] | None,
+        typer.Option("--vary", help="With --sensitivity: only these readings (repeatable; default: every one)."),
+    ] = None,
 ) -> None:
     """Run the paper's three sweeps (Figures 7, 9, 10) and report our numbers beside the paper's."""
+    from cavlc.experiments.readings import parse_readings
+    from cavlc.experiments.readings import preset as find_preset
+    from cavlc.experiments.readings import reading as find_reading
     from cavlc.experiments.session import reproduce as run_reproduction
+    from cavlc.experiments.session import sensitivity as run_sensitivity
 
     where = scenarios or Path(__file__).resolve().parent.parent / "scenarios"
     with _sweep_errors(out):
-        run_reproduction(
-            out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo
-        )
+        chosen = dict(find_preset(preset).choices) if preset else {}
+        chosen.update(parse_readings(reading or []))
+        for name in vary or []:
+            find_reading(name)
+        if sensitivity:
+            run_sensitivity(
+                out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo,
+                chosen=chosen, preset_name=preset, readings=vary or (),
+            )  # fmt: skip
+        else:
+            run_reproduction(
+                out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo,
+                chosen=chosen, preset_name=preset,
+            )  # fmt: skip
+
+
+@app.command()
+def readings() -> None:
+    """List the readings of the paper a reproduction depends on, their choices, and the presets."""
+    from cavlc.experiments.readings import DEFAULT_PRESET, PRESETS, READINGS
+
+    for r in READINGS:
+        typer.echo(f"{r.name}: {r.question}")
+        typer.echo(f"  sweeps: {', '.join(r.sweeps)}; shipped: {r.choices[0].name!r} ({r.why})")
+        for c in r.choices:
+            typer.echo(f"  - {c.name}")
+    for p in PRESETS:
+        default = " (the defaults)" if p.name == DEFAULT_PRESET else ""
+        typer.echo(f"preset {p.name}{default}: {p.description}")
+        for name, choice in p.choices:
+            typer.echo(f"  {name} = {choice}")
 
 
 @app.command()

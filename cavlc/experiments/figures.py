@@ -232,3 +232,41 @@ def sweep_figures(
         if len(variants) == 2:
             paths += comparison_figure(out, cells, axes, values, variants)
     return paths
+
+
+def sensitivity_figure(
+    out: Path,
+    labels: Sequence[str],
+    panels: Sequence[tuple[str, Sequence[float | None], float | None, float | None]],
+    *,
+    title: str,
+) -> list[Path]:
+    """The sensitivity study: a panel per number ``(title, value per label, baseline, paper)``, every
+    label's value a dot, the baseline a dashed grey line, the paper's value a red line."""
+    plt = _pyplot()
+    cols = 3
+    nrows = (len(panels) + cols - 1) // cols
+    height = nrows * max(1.9, 0.19 * len(labels) + 0.9) + 0.5  # [in]
+    fig, grid = plt.subplots(nrows, cols, figsize=(13.0, height), squeeze=False, sharey=True, constrained_layout=True)
+    ys = list(range(len(labels)))
+    for k, (name, values, base, paper) in enumerate(panels):
+        ax = grid[k // cols][k % cols]
+        pts = [(x, y) for x, y in zip(values, ys, strict=True) if x is not None]
+        ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=14, color="#1f4e79", zorder=3, label="this reading")
+        if base is not None:
+            ax.axvline(base, color="0.35", linestyle="--", linewidth=1.0, label="baseline")
+        if paper is not None:
+            ax.axvline(paper, color="#c0392b", linewidth=1.6, label="paper")
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("share of samples", fontsize=8)
+        ax.grid(axis="x", color="0.9")
+        ax.tick_params(labelsize=7)
+    grid[0][0].legend(fontsize=7, loc="lower right")
+    for k in range(len(panels), nrows * cols):
+        grid[k // cols][k % cols].set_visible(False)
+    for r in range(nrows):
+        grid[r][0].set_yticks(ys, labels, fontsize=7)
+    grid[0][0].invert_yaxis()  # shared: the baseline on top in every panel
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, out, "sensitivity")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -432,6 +432,23 @@ def _findings_lines(findings: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _readings_lines(doc: dict[str, Any]) -> list[str]:
+    from cavlc.experiments.readings import READINGS
+
+    chosen = doc.get("readings", {})
+    lines = [
+        f'**Readings** (preset `{doc.get("preset") or "none"}`; `docs/experiments.md`, "Readings"): the questions the '
+        "paper leaves open, as this run answers them; they are chosen, not fitted.",
+        "",
+        "| reading | question | this run | the shipped sweeps' |",
+        "| --- | --- | --- | --- |",
+    ]
+    for r in READINGS:
+        here = chosen.get(r.name, r.choices[0].name)
+        lines.append(f"| `{r.name}` | {r.question} | {here} | {r.choices[0].name} |")
+    return lines
+
+
 def _cmp(ours: float | None, ci: Sequence[float], paper: float | None) -> str:
     o = "n/a" if ours is None else f"{ours:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
     p = "—" if paper is None else f"{paper:.2f}"
@@ -455,9 +472,7 @@ def reproduction_report(
             for c in doc["calibrated"]
         ),
         "",
-        "Other readings the paper leaves open have documented defaults, not fitted: the waiting limit (4 s, the",
-        "paper's \"20 time steps\"), the TCAV's acceleration during a lane change (the eq. 3 cap a_max^L), how a",
-        "later lane's traffic is generated, the fallbacks (`docs/model.md`).",
+        *_readings_lines(doc),
         "",
         ("This is a **quick** run on a reduced grid (" if quick_run else "This is a full run (")
         + (
@@ -516,11 +531,18 @@ def reproduction_report(
     return "\n".join(lines) + "\n"
 
 
-def plans_for_reproduction(scenarios_dir: Path, *, quick_run: bool) -> list[tuple[str, SweepPlan]]:
+def plans_for_reproduction(
+    scenarios_dir: Path, *, quick_run: bool, chosen: Mapping[str, str] | None = None, only: Sequence[str] = ()
+) -> list[tuple[str, SweepPlan]]:
+    """The three sweeps' plans (or the ``only`` ones), each with the ``chosen`` readings
+    (:mod:`cavlc.experiments.readings`) that concern it."""
+    from cavlc.experiments.readings import apply_readings
     from cavlc.scenario import load_scenario
 
     out = []
     for name, file in SWEEPS:
-        s = load_scenario(scenarios_dir / file)
+        if only and name not in only:
+            continue
+        s = apply_readings(load_scenario(scenarios_dir / file), name, chosen or {})
         out.append((name, plan_sweep(quick(s) if quick_run else s)))
     return out

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from cavlc.experiments.executors import default_workers, run_sweep
 from cavlc.experiments.plan import SweepPlan
 from cavlc.experiments.progress import progress_for
+from cavlc.experiments.readings import READINGS
 from cavlc.experiments.report import (
     SweepSummary,
     grid_text,
@@ -69,6 +71,75 @@ def sweep_and_report(
     return summary
 
 
+def _reproduction_doc(
+    by: Mapping[str, SweepSummary], quick_run: bool, chosen: Mapping[str, str] | None, preset_name: str | None
+) -> dict[str, Any]:
+    doc = reproduction_summary(by["fig7"], by["fig9"], by["fig10"])
+    doc["quick"] = quick_run
+    doc["preset"] = preset_name
+    doc["readings"] = {r.name: (chosen or {}).get(r.name, r.choices[0].name) for r in READINGS}
+    return doc
+
+
+def sensitivity(
+    out: Path,
+    scenarios_dir: Path,
+    *,
+    quick_run: bool,
+    workers: int | None,
+    scheduler: str | None,
+    resume: bool,
+    echo: Echo,
+    chosen: Mapping[str, str],
+    preset_name: str | None,
+    readings: Sequence[str] = (),
+) -> dict[str, Any]:
+    """The baseline reproduction (``chosen``) into ``out/baseline``, then, one reading at a time (``readings``,
+    default every one), each other choice of it on the sweeps it concerns, into ``out/READING/CHOICE/``;
+    writes ``out/sensitivity.json``, ``.md``, ``.png`` and ``.svg`` (:mod:`cavlc.experiments.sensitivity`)."""
+    from cavlc.experiments import sensitivity as study
+    from cavlc.experiments.readings import reading
+
+    t0 = time.perf_counter()
+    base_doc, base = _reproduce(
+        out / "baseline", scenarios_dir, quick_run, workers, scheduler, resume, echo, chosen, preset_name
+    )
+    rows = [study.Row("baseline", preset_name or "shipped", True, study.numbers_of(base_doc))]
+    for r in [reading(n) for n in readings] if readings else READINGS:
+        current = chosen.get(r.name, r.choices[0].name)
+        for c in r.choices:
+            if c.name == current:
+                continue
+            moved = {**chosen, r.name: c.name}
+            by = dict(base)
+            for key, plan in plans_for_reproduction(scenarios_dir, quick_run=quick_run, chosen=moved, only=r.sweeps):
+                where = out / r.name / _slug(c.name) / key
+                by[key] = sweep_and_report(
+                    plan, where, workers=workers, scheduler=scheduler, resume=resume, echo=echo, figures=False
+                )
+            rows.append(
+                study.Row(r.name, c.name, False, study.numbers_of(_reproduction_doc(by, quick_run, moved, None)))
+            )
+    doc = study.document(rows, preset=preset_name, chosen=dict(chosen), quick=quick_run)
+    doc["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    (out / "sensitivity.json").write_text(json.dumps(doc, indent=2) + "\n")
+    title = f"cavlc reproduce --sensitivity{' --quick' if quick_run else ''} (baseline: {preset_name or 'shipped'})"
+    figures = study.figure(out, rows, title=title)
+    (out / "sensitivity.md").write_text(
+        f"# Sensitivity of the headline numbers to the readings\n\n{title}; one reading at a time away from the "
+        "baseline, the others as in it. Shares of samples; in brackets the change from the baseline.\n\n"
+        + study.table(rows)
+        + "\n"
+        + "".join(f"![{p.stem}]({p.name})\n" for p in figures if p.suffix == ".png")
+    )
+    echo(f"sensitivity: {len(rows) - 1} choice(s) in {doc['wall_time_s']:.1f} s: {out / 'sensitivity.md'}")
+    return doc
+
+
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() else "-" for ch in name).strip("-").lower() or "choice"
+
+
 def _share(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.2f}"
 
@@ -82,18 +153,34 @@ def reproduce(
     scheduler: str | None,
     resume: bool,
     echo: Echo,
-) -> dict[str, object]:
-    """Run the three shipped sweeps into ``out/fig7`` ... and write ``out/summary.json`` and ``out/report.md``."""
+    chosen: Mapping[str, str] | None = None,
+    preset_name: str | None = None,
+) -> dict[str, Any]:
+    """Run the three shipped sweeps into ``out/fig7`` ... and write ``out/summary.json`` and ``out/report.md``;
+    ``chosen``: readings (name -> choice) over the shipped sweeps' (``preset_name``: the preset they come from)."""
+    doc, _ = _reproduce(out, scenarios_dir, quick_run, workers, scheduler, resume, echo, chosen, preset_name)
+    return doc
+
+
+def _reproduce(
+    out: Path,
+    scenarios_dir: Path,
+    quick_run: bool,
+    workers: int | None,
+    scheduler: str | None,
+    resume: bool,
+    echo: Echo,
+    chosen: Mapping[str, str] | None,
+    preset_name: str | None,
+) -> tuple[dict[str, Any], dict[str, SweepSummary]]:
     t0 = time.perf_counter()
     summaries: list[tuple[str, SweepSummary]] = []
-    for name, plan in plans_for_reproduction(scenarios_dir, quick_run=quick_run):
+    for name, plan in plans_for_reproduction(scenarios_dir, quick_run=quick_run, chosen=chosen):
         summaries.append(
             (name, sweep_and_report(plan, out / name, workers=workers, scheduler=scheduler, resume=resume, echo=echo))
         )
     wall = time.perf_counter() - t0
-    by = dict(summaries)
-    doc = reproduction_summary(by["fig7"], by["fig9"], by["fig10"])
-    doc["quick"] = quick_run
+    doc = _reproduction_doc(dict(summaries), quick_run, chosen, preset_name)
     doc["wall_time_s"] = round(wall, 3)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
@@ -110,4 +197,4 @@ def reproduce(
         )
     calibrated = ", ".join(f"{c['target']} (paper {c['paper']})" for c in doc["calibrated"])
     echo(f"  collisions: {doc['collisions']}; calibrated to: {calibrated}; every other number is predicted")
-    return doc
+    return doc, dict(summaries)

@@ -1,0 +1,162 @@
+"""The readings of the paper and the presets (cavlc.experiments.readings), and the sensitivity study that
+moves one reading at a time (cavlc reproduce --sensitivity)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cavlc.cli import app
+from cavlc.core.config import Scenario
+from cavlc.experiments.plan import SweepError
+from cavlc.experiments.readings import (
+    DEFAULT_PRESET,
+    PRESETS,
+    READINGS,
+    SWEEP_KEYS,
+    apply_choice,
+    apply_readings,
+    parse_readings,
+    preset,
+)
+from cavlc.experiments.report import SWEEPS
+from cavlc.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = {key: load_scenario(ROOT / "scenarios" / file) for key, file in SWEEPS}
+
+
+def test_the_default_preset_is_what_the_shipped_sweeps_are() -> None:
+    """Answering every reading as the default preset does changes none of the three shipped sweeps: the
+    presets' first-release reading and the defaults are one."""
+    chosen = dict(preset(DEFAULT_PRESET).choices)
+    assert set(chosen) == {r.name for r in READINGS}
+    for key, sweep in SHIPPED.items():
+        assert apply_readings(sweep, key, chosen) == sweep, key
+
+
+def test_every_preset_answers_every_reading_with_one_of_its_choices() -> None:
+    for p in PRESETS:
+        assert [name for name, _ in p.choices] == [r.name for r in READINGS], p.name
+        for r in READINGS:
+            r.choice(p.choice_of(r.name))
+
+
+@pytest.mark.parametrize("r", READINGS, ids=lambda r: r.name)
+def test_every_other_choice_changes_the_sweeps_it_concerns(r: object) -> None:
+    from cavlc.experiments.readings import Reading
+
+    assert isinstance(r, Reading)
+    assert set(r.sweeps) <= set(SWEEP_KEYS)
+    for key in r.sweeps:
+        sweep: Scenario = SHIPPED[key]
+        assert apply_choice(sweep, r, r.choices[0]) == sweep, (r.name, key)  # the shipped choice is the file's
+        for c in r.choices[1:]:
+            assert apply_choice(sweep, r, c) != sweep, (r.name, c.name, key)
+
+
+def test_fifty_percent_readings_are_figure_7s_patterns() -> None:
+    from cavlc.experiments.plan import plan_sweep, sample_scenario
+    from cavlc.experiments.readings import reading
+
+    r = reading("fifty_percent")
+    sweep = apply_choice(SHIPPED["fig9"], r, r.choice("FHDVs"))
+    assert sweep.sweep is not None and [v.name for v in sweep.sweep.variants] == ["0/0", "50/50", "50/100", "100/100"]
+    plan = plan_sweep(sweep)
+    fifty = sample_scenario(plan, plan.spec_by_id("c0-0.v1.s00"))
+    for lc in fifty.lane_changes:
+        assert {c.role: c.cooperation for c in lc.chdvs} == {
+            "FHDV1": "active", "FHDV2": "active", "PHDV1": "inactive", "PHDV2": "inactive"
+        }  # fmt: skip
+
+
+def test_bad_readings_say_what_was_expected() -> None:
+    with pytest.raises(SweepError, match="expected a reading among fig7_wait"):
+        parse_readings(["waiting=2 s"])
+    with pytest.raises(
+        SweepError, match=r"reading 'fig7_wait': expected one of '20 steps \(4 s\)', '2 s', found '3 s'"
+    ):
+        parse_readings(["fig7_wait=3 s"])
+    with pytest.raises(SweepError, match="expected --reading NAME=CHOICE"):
+        parse_readings(["fig7_wait"])
+    result = CliRunner().invoke(app, ["reproduce", "--quick", "--reading", "fig7_wait=3 s"])
+    assert result.exit_code == 2 and "found '3 s'" in result.output
+    result = CliRunner().invoke(app, ["reproduce", "--quick", "--preset", "paper"])
+    assert result.exit_code == 2 and "expected a preset among paper-literal, plausible" in result.output
+
+
+def test_readings_command_lists_readings_and_presets() -> None:
+    result = CliRunner().invoke(app, ["readings"])
+    assert result.exit_code == 0
+    for r in READINGS:
+        assert f"{r.name}: " in result.output
+    assert f"preset {DEFAULT_PRESET} (the defaults)" in result.output and "preset plausible:" in result.output
+
+
+@pytest.fixture
+def tiny_grid(monkeypatch: pytest.MonkeyPatch) -> None:
+    from cavlc.experiments import report
+
+    monkeypatch.setattr(report, "QUICK_MEANS_MPH", (65.0,))
+    monkeypatch.setattr(report, "QUICK_STDS_MPH", (3.0,))
+    monkeypatch.setattr(report, "QUICK_SAMPLES", 2)
+
+
+@pytest.mark.usefixtures("tiny_grid")
+def test_reproduce_with_a_preset_says_which_readings_it_ran(tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        app, ["reproduce", "--quick", "--preset", "plausible", "--reading", "far_rows=cooperation", "--out",
+              str(tmp_path), "-j", "1"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    want = {**dict(preset("plausible").choices), "far_rows": "cooperation"}
+    assert doc["preset"] == "plausible" and doc["readings"] == want
+    text = (tmp_path / "report.md").read_text()
+    assert (
+        "**Readings** (preset `plausible`" in text and "| `far_rows` |" in text and "| cooperation | physical |" in text
+    )
+
+
+@pytest.mark.usefixtures("tiny_grid")
+def test_sensitivity_moves_one_reading_at_a_time(tmp_path: Path) -> None:
+    """Figure 7's wait at 2 s against the shipped 4 s: only Figure 7 runs again; the bi-lane and location
+    numbers are the baseline's, feasibility within a shorter wait is no higher."""
+    result = CliRunner().invoke(
+        app, ["reproduce", "--quick", "--sensitivity", "--vary", "fig7_wait", "--out", str(tmp_path), "-j", "1"]
+    )
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "sensitivity.json").read_text())
+    base, moved = doc["rows"]
+    assert base["baseline"] and (moved["reading"], moved["choice"]) == ("fig7_wait", "2 s")
+    assert (tmp_path / "fig7_wait" / "2-s" / "fig7" / "results.parquet").exists()
+    assert not (tmp_path / "fig7_wait" / "2-s" / "fig9").exists()
+    for key in ("bilane over 10 s 0/0", "location within 10 s near"):
+        assert moved[key] == base[key]
+    for name in ("0%", "100%"):
+        assert moved[f"feasibility {name}"] <= base[f"feasibility {name}"]
+        assert moved[f"first try {name}"] == base[f"first try {name}"]  # the first check does not wait
+    assert doc["paper"]["feasibility 0%"] == 0.35
+    assert (tmp_path / "sensitivity.png").stat().st_size > 0 and (tmp_path / "sensitivity.svg").exists()
+    table = (tmp_path / "sensitivity.md").read_text()
+    assert "| paper | |" in table and "| `fig7_wait` | 2 s |" in table and "**baseline**" in table
+    bad = CliRunner().invoke(app, ["reproduce", "--quick", "--sensitivity", "--vary", "nope", "--out", str(tmp_path)])
+    assert bad.exit_code == 2 and "expected a reading among" in bad.output
+
+
+def test_run_under_the_plausible_preset_is_a_healthy_run() -> None:
+    """The README's bi-lane scenario under --preset plausible: both lane changes complete, no QP fails, no
+    fallback, every CHDV's |jerk| within the drivers' 2.5 m/s^3, and the independent check is clean."""
+    result = CliRunner().invoke(app, ["run", str(ROOT / "scenarios" / "bilane.yaml"), "--no-record", "--json",
+                                      "--preset", "plausible"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["completed"] and doc["safety"]["ok"]
+    for lc in doc["lane_changes"]:
+        assert lc["status"] == "completed" and lc["qp_failed"] == 0 and lc["fallbacks"] == 0
+        assert lc["max_abs_jerk_mps3"] <= 2.5 + 1e-9
+    bad = CliRunner().invoke(app, ["run", str(ROOT / "scenarios" / "bilane.yaml"), "--no-record", "--preset", "x"])
+    assert bad.exit_code == 2 and "expected a preset among" in bad.output
