@@ -354,6 +354,7 @@ def reproduce(
     from cavlc.experiments.readings import parse_readings
     from cavlc.experiments.readings import preset as find_preset
     from cavlc.experiments.readings import reading as find_reading
+    from cavlc.experiments.session import Execution
     from cavlc.experiments.session import reproduce as run_reproduction
     from cavlc.experiments.session import sensitivity as run_sensitivity
 
@@ -363,16 +364,11 @@ def reproduce(
         chosen.update(parse_readings(reading or []))
         for name in vary or []:
             find_reading(name)
+        run = Execution(workers, scheduler, resume, typer.echo)
         if sensitivity:
-            run_sensitivity(
-                out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo,
-                chosen=chosen, preset_name=preset, readings=vary or (),
-            )  # fmt: skip
+            run_sensitivity(out, where, run, quick_run=quick, chosen=chosen, preset_name=preset, readings=vary or ())
         else:
-            run_reproduction(
-                out, where, quick_run=quick, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo,
-                chosen=chosen, preset_name=preset,
-            )  # fmt: skip
+            run_reproduction(out, where, run, quick_run=quick, chosen=chosen, preset_name=preset)
 
 
 @app.command()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -81,15 +82,29 @@ def _reproduction_doc(
     return doc
 
 
+@dataclass(frozen=True)
+class Execution:
+    """How the sweeps of a reproduction run: local workers or a Dask scheduler, resumed or not, and where
+    messages go."""
+
+    workers: int | None
+    scheduler: str | None
+    resume: bool
+    echo: Echo
+
+    def sweep(self, plan: SweepPlan, out: Path, *, figures: bool = True) -> SweepSummary:
+        return sweep_and_report(
+            plan, out, workers=self.workers, scheduler=self.scheduler, resume=self.resume, echo=self.echo,
+            figures=figures,
+        )  # fmt: skip
+
+
 def sensitivity(
     out: Path,
     scenarios_dir: Path,
+    run: Execution,
     *,
     quick_run: bool,
-    workers: int | None,
-    scheduler: str | None,
-    resume: bool,
-    echo: Echo,
     chosen: Mapping[str, str],
     preset_name: str | None,
     readings: Sequence[str] = (),
@@ -101,9 +116,8 @@ def sensitivity(
     from cavlc.experiments.readings import reading
 
     t0 = time.perf_counter()
-    base_doc, base = _reproduce(
-        out / "baseline", scenarios_dir, quick_run, workers, scheduler, resume, echo, chosen, preset_name
-    )
+    base_doc, base = reproduce(out / "baseline", scenarios_dir, run, quick_run=quick_run, chosen=chosen,
+                               preset_name=preset_name)  # fmt: skip
     rows = [study.Row("baseline", preset_name or "shipped", True, study.numbers_of(base_doc))]
     for r in [reading(n) for n in readings] if readings else READINGS:
         current = chosen.get(r.name, r.choices[0].name)
@@ -114,9 +128,7 @@ def sensitivity(
             by = dict(base)
             for key, plan in plans_for_reproduction(scenarios_dir, quick_run=quick_run, chosen=moved, only=r.sweeps):
                 where = out / r.name / _slug(c.name) / key
-                by[key] = sweep_and_report(
-                    plan, where, workers=workers, scheduler=scheduler, resume=resume, echo=echo, figures=False
-                )
+                by[key] = run.sweep(plan, where, figures=False)
             rows.append(
                 study.Row(r.name, c.name, False, study.numbers_of(_reproduction_doc(by, quick_run, moved, None)))
             )
@@ -132,7 +144,7 @@ def sensitivity(
         + "\n"
         + "".join(f"![{p.stem}]({p.name})\n" for p in figures if p.suffix == ".png")
     )
-    echo(f"sensitivity: {len(rows) - 1} choice(s) in {doc['wall_time_s']:.1f} s: {out / 'sensitivity.md'}")
+    run.echo(f"sensitivity: {len(rows) - 1} choice(s) in {doc['wall_time_s']:.1f} s: {out / 'sensitivity.md'}")
     return doc
 
 
@@ -147,44 +159,26 @@ def _share(x: float | None) -> str:
 def reproduce(
     out: Path,
     scenarios_dir: Path,
+    run: Execution,
     *,
     quick_run: bool,
-    workers: int | None,
-    scheduler: str | None,
-    resume: bool,
-    echo: Echo,
     chosen: Mapping[str, str] | None = None,
     preset_name: str | None = None,
-) -> dict[str, Any]:
-    """Run the three shipped sweeps into ``out/fig7`` ... and write ``out/summary.json`` and ``out/report.md``;
-    ``chosen``: readings (name -> choice) over the shipped sweeps' (``preset_name``: the preset they come from)."""
-    doc, _ = _reproduce(out, scenarios_dir, quick_run, workers, scheduler, resume, echo, chosen, preset_name)
-    return doc
-
-
-def _reproduce(
-    out: Path,
-    scenarios_dir: Path,
-    quick_run: bool,
-    workers: int | None,
-    scheduler: str | None,
-    resume: bool,
-    echo: Echo,
-    chosen: Mapping[str, str] | None,
-    preset_name: str | None,
 ) -> tuple[dict[str, Any], dict[str, SweepSummary]]:
+    """Run the three shipped sweeps into ``out/fig7`` ... and write ``out/summary.json`` and ``out/report.md``;
+    ``chosen``: readings (name -> choice) over the shipped sweeps' (``preset_name``: the preset they come from).
+    Returns the summary document and each sweep's summary."""
     t0 = time.perf_counter()
     summaries: list[tuple[str, SweepSummary]] = []
     for name, plan in plans_for_reproduction(scenarios_dir, quick_run=quick_run, chosen=chosen):
-        summaries.append(
-            (name, sweep_and_report(plan, out / name, workers=workers, scheduler=scheduler, resume=resume, echo=echo))
-        )
+        summaries.append((name, run.sweep(plan, out / name)))
     wall = time.perf_counter() - t0
     doc = _reproduction_doc(dict(summaries), quick_run, chosen, preset_name)
     doc["wall_time_s"] = round(wall, 3)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     (out / "report.md").write_text(reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall))
+    echo = run.echo
     echo(f"reproduction ({'quick' if quick_run else 'full'}) in {wall:.1f} s: {out / 'report.md'}")
     for key in ("feasibility", "bilane_share_over_10s", "location_share_within_10s"):
         paper = doc["paper"][key]
