@@ -11,7 +11,9 @@ from typer.testing import CliRunner
 
 from cavlc.cli import app
 from cavlc.core.config import Scenario
-from cavlc.experiments.plan import SweepError
+from cavlc.core.loop import run_scenario
+from cavlc.core.safety import check_trace
+from cavlc.experiments.plan import SweepError, plan_sweep, sample_scenario
 from cavlc.experiments.readings import (
     DEFAULT_PRESET,
     PRESETS,
@@ -22,7 +24,7 @@ from cavlc.experiments.readings import (
     parse_readings,
     preset,
 )
-from cavlc.experiments.report import SWEEPS
+from cavlc.experiments.report import SWEEPS, quick
 from cavlc.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -160,3 +162,27 @@ def test_run_under_the_plausible_preset_is_a_healthy_run() -> None:
         assert lc["max_abs_jerk_mps3"] <= 2.5 + 1e-9
     bad = CliRunner().invoke(app, ["run", str(ROOT / "scenarios" / "bilane.yaml"), "--no-record", "--preset", "x"])
     assert bad.exit_code == 2 and "expected a preset among" in bad.output
+
+
+# The samples the independent check found violating before the MPCs predicted their drivers (quick grids):
+# an inactive PHDV1 who follows half the advice and his own car-following brakes hard for a slow PHDV2 in
+# front of the accelerating TCAV (fig7, 4 buffer contacts); an inactive PHDV1 whose safety layer brakes for
+# PHDV2 on the second lane (fig9, 1 contact).
+FOUND = [
+    ("fig7", "c0-2.v0.s07", {"inactive_compliance": "0.5"}),
+    ("fig9", "c3-3.v0.s06", {}),
+]
+
+
+@pytest.mark.parametrize(("key", "sample", "readings"), FOUND, ids=[f[1] for f in FOUND])
+def test_samples_where_the_drivers_did_not_do_as_planned_are_safe(
+    key: str, sample: str, readings: dict[str, str]
+) -> None:
+    """docs/model.md 3.20: the MPCs plan what the drivers apply."""
+    chosen = {**dict(preset("plausible").choices), **readings}
+    sweep = apply_readings(quick(load_scenario(ROOT / "scenarios" / dict(SWEEPS)[key])), key, chosen)
+    plan = plan_sweep(sweep)
+    sc = sample_scenario(plan, plan.spec_by_id(sample))
+    run = run_scenario(sc)
+    assert check_trace(run.trace_columns(), sc).violations == ()
+    assert all(o.status == "completed" for o in run.outcomes)

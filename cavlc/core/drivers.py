@@ -104,6 +104,55 @@ def needed_braking(room_m: FloatArray, closing_mps: FloatArray, reaction_s: Floa
     return out
 
 
+def advice_for(planned: FloatArray, own: FloatArray, compliance: FloatArray) -> FloatArray:
+    r"""The advice :math:`u_a = u_o + (u - u_o) / c` that makes a driver of compliance :math:`c` apply
+    ``planned`` :math:`u` (step 1 inverted; ``own`` :math:`u_o`): the MPC plans the input he applies
+    (``docs/model.md`` 3.20). Where :math:`c = 1` the planned input itself; where :math:`c = 0` nothing he
+    is advised changes what he does, and the advice is the planned input (his own)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: FloatArray = np.where(
+            (compliance == 1.0) | (compliance == 0.0), planned, own + (planned - own) / compliance
+        )
+    return out
+
+
+def safety_cap(safe_braking: FloatArray, keeps_safe: BoolArray, comfortable_mps2: float, d_max: float) -> FloatArray:
+    """The highest input a driver's safety layer (step 4) lets him apply [m/s^2]: where he keeps safe and
+    keeping out of the buffer of the vehicle ahead needs at least his comfortable deceleration, minus that
+    deceleration (down to ``d_max``); ``inf`` elsewhere."""
+    out: FloatArray = np.where(
+        keeps_safe & (safe_braking >= comfortable_mps2), -np.minimum(safe_braking, -d_max), np.inf
+    )
+    return out
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What a CHDV's MPC knows of his driver, per run (``docs/model.md`` 3.20): his ``compliance``, his own
+    input ``own`` [m/s^2] (step 1), whether he ``keeps_safe``, and the input his safety layer caps him at
+    now, ``cap`` [m/s^2] (step 4; ``inf``: none), held for ``cap_s`` [s] (until he has matched the speed of
+    the vehicle ahead)."""
+
+    compliance: FloatArray
+    own: FloatArray
+    keeps_safe: BoolArray
+    cap: FloatArray
+    cap_s: FloatArray
+
+    def role(self, r: int) -> Prediction:
+        """The prediction of the CHDVs of role index ``r`` (columns of ``(k, 4)`` arrays)."""
+        return Prediction(
+            self.compliance[:, r], self.own[:, r], self.keeps_safe[:, r], self.cap[:, r], self.cap_s[:, r]
+        )
+
+    @property
+    def more_than_advice(self) -> BoolArray:
+        """Where a driver does more than apply the advice within his range (he complies in part, or keeps
+        safe): his QP's box is the physical range and its input rows are what he applies."""
+        out: BoolArray = (self.compliance != 1.0) | self.keeps_safe
+        return out
+
+
 @dataclass
 class Applied:
     """What the drivers applied, ``(k, 4)``, and where their comfort or safety decided it."""
@@ -115,15 +164,14 @@ class Applied:
 
 def apply(
     advised: FloatArray, own: FloatArray | None, last: FloatArray, table: DriverTable, rows: NDArray[np.int64],
-    noise: FloatArray | None, safe_braking: FloatArray | None, comfortable_mps2: float, limits: tuple[float, float],
-    tau_s: float, emergency: BoolArray | None = None,
+    noise: FloatArray | None, cap: FloatArray | None, limits: tuple[float, float], tau_s: float,
+    emergency: BoolArray | None = None,
 ) -> Applied:  # fmt: skip
     """Steps 1-5 of the module docstring for the runs ``rows`` of ``table``: ``advised`` and ``last`` (the
     input applied last step) are ``(k, 4)``; ``own`` the drivers' own inputs (``None``: all comply fully),
-    ``noise`` standard normal draws (``None``: none), ``safe_braking`` :func:`needed_braking` (``None``:
-    nobody keeps safe). A driver who keeps safe brakes once keeping out of the buffer needs at least his
-    comfortable deceleration ``comfortable_mps2`` (``drivers.decel``); below it his input stands. Where
-    ``emergency`` (``(k, 4)``; ``None``: nowhere) his comfort does not limit the advice."""
+    ``noise`` standard normal draws (``None``: none), ``cap`` the safety layer's :func:`safety_cap`
+    (``None``: nobody keeps safe). Where ``emergency`` (``(k, 4)``; ``None``: nowhere) his comfort does
+    not limit the advice."""
     c = table.compliance[rows]
     u = advised.copy() if own is None else np.where(c == 1.0, advised, own + c * (advised - own))
     wanted = u
@@ -136,9 +184,8 @@ def apply(
     if noise is not None:
         u = u + table.noise_mps2[rows] * noise
     safety = np.zeros_like(comfort)
-    if safe_braking is not None:
-        floor = -np.minimum(safe_braking, -limits[0])
-        safety = table.keeps_safe[rows] & (safe_braking >= comfortable_mps2) & (u > floor)
-        u = np.where(safety, floor, u)
+    if cap is not None:
+        safety = u > cap
+        u = np.where(safety, cap, u)
     u = np.clip(u, limits[0], limits[1])
     return Applied(u, comfort, safety)

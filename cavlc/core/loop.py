@@ -56,7 +56,15 @@ from numpy.typing import NDArray
 from cavlc.core import dynamics
 from cavlc.core.arrays import BoolArray, FloatArray, IntArray, concat, put, take
 from cavlc.core.config import ROLES, CooperationProfile, Scenario
-from cavlc.core.drivers import DriverTable, idm_acceleration, is_human, needed_braking
+from cavlc.core.drivers import (
+    DriverTable,
+    Prediction,
+    advice_for,
+    idm_acceleration,
+    is_human,
+    needed_braking,
+    safety_cap,
+)
 from cavlc.core.drivers import apply as apply_drivers
 from cavlc.core.fallback import OPTIONS, Choice, Option, choose, eligible
 from cavlc.core.ladder import Solutions, score, solve_ladder
@@ -390,7 +398,33 @@ class _Batch:
             (self.p_lo[idx, role], self.p_hi[idx, role]),
             self.c_aprev[idx, role],
             self.p_jerk[idx, role],
+            self._driver(idx, role),
         )
+
+    def _predict(self, idx: IntArray) -> Prediction | None:
+        """What the CHDVs' MPCs know of their drivers (:class:`cavlc.core.drivers.Prediction`), ``(k, 4)``,
+        from the state now: each driver's own car-following input (IDM toward the vehicle ahead in his
+        lane) and his safety layer's cap; ``None`` where every driver of these runs only applies the advice
+        (the first release's reading: nothing to predict)."""
+        t = self.drivers
+        partial, safe = (t.compliance[idx] != 1.0).any(), t.keeps_safe[idx].any()
+        if not (partial or safe):
+            return None
+        centre, v_lead = self._leaders(idx)
+        cv = self.cv[idx]
+        own = idm_acceleration(cv, self.c_v0[idx], centre - self.length, cv - v_lead, self.idm) if partial else cv * 0
+        cap, cap_s = np.full_like(cv, np.inf), np.zeros_like(cv)
+        if safe:
+            closing = cv - v_lead
+            needed = needed_braking(centre - self.buffer, closing, t.reaction_s[idx])
+            cap = safety_cap(needed, t.keeps_safe[idx], self.idm.decel_mps2, self.limits[0])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cap_s = np.where(np.isfinite(cap), closing / -cap, 0.0)
+        return Prediction(t.compliance[idx], own, t.keeps_safe[idx], cap, cap_s)
+
+    def _driver(self, idx: IntArray, role: int) -> Prediction | None:
+        predicted = self._predict(idx)
+        return None if predicted is None else predicted.role(role)
 
     def _near(
         self, idx: IntArray, refs: Plans | dict[int, Plans], first: int, last: int, fallback: bool
@@ -414,6 +448,10 @@ class _Batch:
         if mode == "physical":
             return state, np.full(len(idx), self.limits[0] if side == FOLLOWER else self.limits[1]), None, ramp
         response = self.p_lo[idx, far] if side == FOLLOWER else self.p_hi[idx, far]
+        driver = self._driver(idx, far)
+        if driver is not None:  # what a driver who complies in part applies when so advised (drivers, step 1)
+            c, own = driver.compliance, driver.own
+            response = np.where(c == 1.0, response, np.clip(own + c * (response - own), *self.limits))
         if mode == "cooperation":
             return state, response, None, ramp
         # its MPC's prediction of the last step, one step on (the last position held at its speed), moved to
@@ -435,6 +473,7 @@ class _Batch:
                 (self.p_lo[idx, role], self.p_hi[idx, role]),
                 self.c_aprev[idx, role],
                 self.p_jerk[idx, role],
+                self._driver(idx, role),
             )
             out[role] = self._solve(pb, role, 0, 1, True)
             self.far_plan_x[idx, role], self.far_plan_v[idx, role] = out[role].x, out[role].v
@@ -756,29 +795,31 @@ class _Batch:
         for n in np.flatnonzero(done).tolist():
             self._arrive(int(idx[n]), float(target[n]))
 
-    def _drive(self, idx: IntArray, advised: FloatArray, emergency: BoolArray) -> FloatArray:
-        """The inputs the CHDVs' drivers apply, given the advice (:mod:`cavlc.core.drivers`; ``emergency``:
-        the ladder's fallback inputs, which comfort does not limit); the advice itself, bit for bit, where a
-        driver only applies it."""
+    def _drive(self, idx: IntArray, planned: FloatArray, emergency: BoolArray) -> FloatArray:
+        """The inputs the CHDVs' drivers apply (:mod:`cavlc.core.drivers`), given the MPCs' inputs ``planned``:
+        the input each driver is predicted to apply, sent as the advice that makes a driver who complies in
+        part apply it (:func:`cavlc.core.drivers.advice_for`); ``emergency``: the ladder's fallback inputs,
+        sent as they are, which comfort does not limit. The planned input itself, bit for bit, where a
+        driver only applies the advice."""
         human = self.human[idx]
         if not human.any():
-            return advised
+            return planned
         t = self.drivers
-        centre, v_lead = self._leaders(idx)
-        cv = self.cv[idx]
-        own = None
-        if (t.compliance[idx] != 1.0).any():
-            own = idm_acceleration(cv, self.c_v0[idx], centre - self.length, cv - v_lead, self.idm)
+        predicted = self._predict(idx)
+        own = cap = None
+        advised = planned
+        if predicted is not None:
+            cap = predicted.cap if t.keeps_safe[idx].any() else None
+            if (t.compliance[idx] != 1.0).any():
+                own = predicted.own
+                advised = np.where(emergency, planned, advice_for(planned, own, t.compliance[idx]))
         noise = None
         if (t.noise_mps2[idx] > 0.0).any():
             noise = np.stack([self._rng(i).standard_normal(4) for i in idx.tolist()])
-        safe = needed_braking(centre - self.buffer, cv - v_lead, t.reaction_s[idx]) if t.keeps_safe[idx].any() else None
-        a = apply_drivers(
-            advised, own, self.c_aprev[idx], t, idx, noise, safe, self.idm.decel_mps2, self.limits, self.tau, emergency
-        )
+        a = apply_drivers(advised, own, self.c_aprev[idx], t, idx, noise, cap, self.limits, self.tau, emergency)
         self.comfort_steps[idx] += (a.comfort & human).sum(axis=1)
         self.safety_steps[idx] += (a.safety & human).sum(axis=1)
-        return np.where(human, a.u, advised)
+        return np.where(human, a.u, planned)
 
     def _leaders(self, idx: IntArray) -> tuple[FloatArray, FloatArray]:
         """Each CHDV's vehicle ahead in its lane, among the other CHDVs and the TCAV once its body is in the

@@ -42,8 +42,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cavlc.core.arrays import FloatArray, IntArray, rowdot
+from cavlc.core.arrays import BoolArray, FloatArray, IntArray, rowdot
 from cavlc.core.config import CooperationProfile, Scenario
+from cavlc.core.drivers import Prediction
 from cavlc.core.dynamics import jerk_matrix, prediction_matrices
 from cavlc.core.planner import horizon_times
 from cavlc.core.qp import QPGroup, QPStructure, structure
@@ -79,21 +80,21 @@ class Rows(enum.StrEnum):
     VELOCITY = "velocity"  # s (v_k - vb_k) <= delta_k
     SAME_LANE = "same_lane"  # s (x_k - c_k) <= 0
     SECONDARY = "secondary"  # -s (x_k - e_k) <= 0
-    JERK_UP = "jerk_up"  # u_k <= w+_k: the driver's comfort jerk (profile comfort_jerk)
-    JERK_DOWN = "jerk_down"  # -u_k <= -w-_k
+    DRIVER_UP = "driver_up"  # u_k <= w+_k: what the driver applies (docs/model.md 3.19, 3.20)
+    DRIVER_DOWN = "driver_down"  # -u_k <= -w-_k
 
     @property
     def state(self) -> str:
         """What the family bounds: predicted position ``x`` or speed ``v``, or the input ``u``."""
-        if self in (Rows.JERK_UP, Rows.JERK_DOWN):
+        if self in (Rows.DRIVER_UP, Rows.DRIVER_DOWN):
             return "u"
         return "v" if self is Rows.VELOCITY else "x"
 
     def signed(self, side: int) -> float:
         """The sign of the family's rows in ``G``: ``s`` times the family's own (input rows: either side alike)."""
-        if self is Rows.JERK_UP:
+        if self is Rows.DRIVER_UP:
             return 1.0
-        if self is Rows.JERK_DOWN:
+        if self is Rows.DRIVER_DOWN:
             return -1.0
         return float(-side if self is Rows.SECONDARY else side)
 
@@ -101,6 +102,10 @@ class Rows(enum.StrEnum):
 #: The far CHDV as a near one's secondary-collision rows see it: state ``(k, 2)``, best-response input
 #: ``(k,)``, planned positions ``(k, Np)`` or ``None``, and ``(applied input, comfort jerk)`` or ``None``.
 FarView = tuple[FloatArray, FloatArray, "FloatArray | None", "tuple[FloatArray, FloatArray] | None"]
+
+#: A driver envelope: ``(shaped, w-, w+)``, where each run's envelope differs from its range ``(k,)`` and the
+#: bounds of its inputs ``(k, Np)`` (the DRIVER_UP / DRIVER_DOWN rows).
+Envelope = tuple[BoolArray, FloatArray, FloatArray]
 
 NEAR_ROWS = (Rows.POSITION, Rows.VELOCITY, Rows.SAME_LANE, Rows.SECONDARY)
 FAR_ROWS = (Rows.POSITION, Rows.VELOCITY)
@@ -149,6 +154,18 @@ class Problems:
         u_prev = None if self.u_prev is None else self.u_prev[rows]
         return Problems(self.role, self.side, self.runs[rows], self.profile[rows], self.x0[rows], bounds,
                         self.x_track[rows], self.v_track[rows], u_prev, self.q_u[rows], self.h[rows])  # fmt: skip
+
+
+def has_driver_rows(profile: CooperationProfile) -> bool:
+    """Whether a profile's QPs have the ``DRIVER_UP``/``DRIVER_DOWN`` rows (a comfort jerk, a compliance
+    below 1, a safety layer); without, a QP is the first release's."""
+    return profile.comfort_jerk_mps3 is not None or not applies_advice_only(profile)
+
+
+def applies_advice_only(profile: CooperationProfile) -> bool:
+    """Whether a profile's driver applies what he is advised, within its range (full compliance, no safety
+    layer): then his QP's box is his range; otherwise the physical range, his envelope in the input rows."""
+    return profile.compliance == 1.0 and not profile.keeps_safe
 
 
 class ChdvMpc:
@@ -218,6 +235,24 @@ class ChdvMpc:
         up: FloatArray = np.clip(u_prev[:, None] + reach, lo2, hi2)
         return down, up
 
+    def compliance_envelope(
+        self, u_prev: FloatArray, lo: FloatArray, hi: FloatArray, jerk: FloatArray, c: FloatArray, own: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        r"""The inputs a driver of compliance ``c`` can be made to apply, per run and predicted step:
+        advised :math:`u_a \in [lo, hi]` (his profile's range), he applies :math:`u_o + c (u_a - u_o)`
+        (:mod:`cavlc.core.drivers`, step 1), :math:`u_o` his own car-following input ``own``, predicted
+        held over the horizon: :math:`[(1 - c) u_o + c\,lo, (1 - c) u_o + c\,hi]`, clipped into his
+        comfort jerk's reach from ``u_prev`` (step 2) and then into the physical range (step 5), which is
+        the box of his QP. ``c = 0``: his own input, whatever the advice; ``c = 1``: unlike
+        :meth:`comfort_envelope`, an input outside his range (after a safety brake) comes back at his
+        comfort jerk, as he applies it. ``(w^-, w^+)``, ``(k, Np)``."""
+        reach = jerk[:, None] * self.held[None, :]
+        near, far = u_prev[:, None] - reach, u_prev[:, None] + reach
+        keep = (1.0 - c) * own
+        down: FloatArray = np.clip(np.clip((keep + c * lo)[:, None], near, far), self.d_max, self.a_max)
+        up: FloatArray = np.clip(np.clip((keep + c * hi)[:, None], near, far), self.d_max, self.a_max)
+        return down, up
+
     def _reachable(
         self,
         side: int,
@@ -225,7 +260,7 @@ class ChdvMpc:
         v_ref: FloatArray,
         lo: FloatArray,
         hi: FloatArray,
-        envelope: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+        envelope: Envelope | None = None,
     ) -> FloatArray:
         """The velocity-row bounds, clipped to what the profile's input range (``lo``, ``hi`` per run) reaches.
 
@@ -235,38 +270,58 @@ class ChdvMpc:
         hard velocity rows ask for the reachable speed closest to the
         reference (full braking / acceleration until it is met) instead of
         being infeasible from the current state alone. ``envelope``: ``(jerk,
-        w-, w+)`` of :meth:`comfort_envelope`; where a run's ``jerk`` is finite
-        the reachable speed is the envelope's (braking, accelerating, as fast
-        as the comfort jerk lets), ``v0 + tau sum w``.
+        w-, w+)`` of :meth:`_envelope`; where a run's driver has one (a comfort
+        jerk, a compliance below 1) the reachable speed is the envelope's
+        (braking, accelerating, as fast as his comfort jerk and compliance
+        let), ``v0 + tau sum w``.
         """
         if not self.reachable_rows:
             return v_ref.copy()
         v0 = x0[:, 1, None]
         reach = v0 + (lo if side == FOLLOWER else hi)[:, None] * self.k_t
         if envelope is not None:
-            jerk, down, up = envelope
+            shaped, down, up = envelope
             ramped = v0 + self.tau * np.cumsum(down if side == FOLLOWER else up, axis=1)
-            reach = np.where(np.isfinite(jerk)[:, None], ramped, reach)
+            reach = np.where(shaped[:, None], ramped, reach)
         if side == FOLLOWER:
             out: FloatArray = np.maximum(v_ref, reach + REACH_TOL_MPS)
         else:
             out = np.minimum(v_ref, reach - REACH_TOL_MPS)
         return out
 
-    def _comfort(
-        self, u_prev: FloatArray, input_range: tuple[FloatArray, FloatArray], jerk: FloatArray | None
-    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
-        """``(jerk, w-, w+)`` where some run's driver has a comfort jerk, else ``None`` (no input rows)."""
-        if jerk is None or not np.isfinite(jerk).any():
+    def _envelope(
+        self,
+        u_prev: FloatArray,
+        input_range: tuple[FloatArray, FloatArray],
+        jerk: FloatArray | None,
+        driver: Prediction | None,
+    ) -> Envelope | None:
+        """``(shaped, w-, w+)``: the inputs each run's driver can be made to apply, and where that differs
+        from his range: his :meth:`comfort_envelope`, or, where he does more than apply the advice (his
+        compliance is below 1, he keeps safe), his :meth:`compliance_envelope`, under his safety layer's cap
+        on the steps it holds (``driver``); ``None`` where no run's driver has a comfort jerk or does more
+        than apply the advice (no input rows)."""
+        k = len(u_prev)
+        jerk = np.full(k, np.inf) if jerk is None else jerk
+        shaped = np.isfinite(jerk)
+        partial = np.zeros(k, dtype=bool) if driver is None else driver.more_than_advice
+        capped = np.zeros(k, dtype=bool) if driver is None else np.isfinite(driver.cap)
+        if not (shaped.any() or partial.any() or capped.any()):
             return None
-        return (jerk, *self.comfort_envelope(u_prev, *input_range, jerk))
+        down, up = self.comfort_envelope(u_prev, *input_range, jerk)
+        if driver is not None and partial.any():
+            c_down, c_up = self.compliance_envelope(u_prev, *input_range, jerk, driver.compliance, driver.own)
+            down, up = np.where(partial[:, None], c_down, down), np.where(partial[:, None], c_up, up)
+        if driver is not None and capped.any():  # the input u_{k-1} applied at (k - 1) tau, while the cap holds
+            holds = (self.k_t[None, :] - self.tau) < driver.cap_s[:, None]
+            cap = np.where(holds, driver.cap[:, None], np.inf)
+            down, up = np.minimum(down, cap), np.minimum(up, cap)
+        return shaped | partial | capped, down, up
 
     @staticmethod
-    def _with_comfort(
-        bounds: dict[Rows, FloatArray], envelope: tuple[FloatArray, FloatArray, FloatArray] | None
-    ) -> dict[Rows, FloatArray]:
+    def _with_driver(bounds: dict[Rows, FloatArray], envelope: Envelope | None) -> dict[Rows, FloatArray]:
         if envelope is not None:
-            bounds[Rows.JERK_UP], bounds[Rows.JERK_DOWN] = envelope[2], envelope[1]
+            bounds[Rows.DRIVER_UP], bounds[Rows.DRIVER_DOWN] = envelope[2], envelope[1]
         return bounds
 
     def near_problems(
@@ -283,12 +338,16 @@ class ChdvMpc:
         input_range: tuple[FloatArray, FloatArray],
         u_prev: FloatArray,
         comfort_jerk: FloatArray | None = None,
+        driver: Prediction | None = None,
     ) -> Problems:
         """J1 (eqs. 9-14) for FHDV1 or PHDV1 given the TCAV's predicted ``(x, v, y)`` (each ``(k, Np)``).
 
         ``comfort_jerk``: each run's driver's comfort jerk [m/s^3] (inf: none); where finite, the
-        ``JERK_UP``/``JERK_DOWN`` rows keep the inputs in his :meth:`comfort_envelope` and the velocity
+        ``DRIVER_UP``/``DRIVER_DOWN`` rows keep the inputs in his :meth:`comfort_envelope` and the velocity
         rows ask only for what it reaches (docs/model.md 3.19).
+        ``driver``: what the MPC knows of each run's driver (``None``: all only apply the advice); the
+        QP's inputs are the ones he will apply: in his :meth:`compliance_envelope` where his compliance is
+        below 1, under his safety layer's cap while it holds (docs/model.md 3.20).
         ``far``: the far CHDV behind (ahead): its state ``(k, 2)``, the input of its best response
         ``(k,)``, where it plans to be ``(k, Np)`` (``None`` or NaN rows: not known) and its ramp
         (applied input, comfort jerk; ``None``: none), for the :meth:`secondary_collision_rows`.
@@ -309,14 +368,14 @@ class ChdvMpc:
         same_lane = mid - side * 0.5 * apart
         if side == FOLLOWER:  # FHDV1 does not count on PHDV1 keeping its half: it stays out of its buffer
             same_lane = np.minimum(same_lane, other0[:, 0, None] + other0[:, 1, None] * self.k_t - apart)
-        envelope = self._comfort(u_prev, input_range, comfort_jerk)
+        envelope = self._envelope(u_prev, input_range, comfort_jerk, driver)
         bounds = {
             Rows.POSITION: position,
             Rows.VELOCITY: self._reachable(side, x0, tv, *input_range, envelope),
             Rows.SAME_LANE: same_lane,
             Rows.SECONDARY: self.secondary_collision_rows(side, *far),
         }
-        bounds = self._with_comfort(bounds, envelope)
+        bounds = self._with_driver(bounds, envelope)
         return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
 
     def secondary_collision_rows(
@@ -386,18 +445,19 @@ class ChdvMpc:
         input_range: tuple[FloatArray, FloatArray],
         u_prev: FloatArray,
         comfort_jerk: FloatArray | None = None,
+        driver: Prediction | None = None,
     ) -> Problems:
         """J2 (eqs. 15-19) for FHDV2 or PHDV2 given the near CHDV's predicted ``(x, v)`` (same lane);
-        ``comfort_jerk`` as in :meth:`near_problems`."""
+        ``comfort_jerk`` and ``driver`` as in :meth:`near_problems`."""
         nx, nv = near
         gap = required_gap_m(self.l2, self.radius, self.margin)
         xr, vr = self._tracking(side, x0, nx - side * (gap + self.extra), nv)
-        envelope = self._comfort(u_prev, input_range, comfort_jerk)
+        envelope = self._envelope(u_prev, input_range, comfort_jerk, driver)
         bounds = {
             Rows.POSITION: nx - side * gap,
             Rows.VELOCITY: self._reachable(side, x0, nv, *input_range, envelope),
         }
-        bounds = self._with_comfort(bounds, envelope)
+        bounds = self._with_driver(bounds, envelope)
         return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
 
     def _u_prev(self, u_prev: FloatArray) -> FloatArray | None:
@@ -469,11 +529,14 @@ class ChdvMpc:
         return cached
 
     def input_bounds(self, key: StructureKey, profile: CooperationProfile, clip: bool) -> tuple[FloatArray, FloatArray]:
-        """``lb = [d_max; 0]``, ``ub = [a_max; inf]`` over ``[U; slacks]`` (eqs. 11, 17; ``clip``: ``lb <= ub``)."""
-        cache_key = (key, profile.d_max_mps2, profile.a_max_mps2, clip)
+        """``lb = [d_max; 0]``, ``ub = [a_max; inf]`` over ``[U; slacks]`` (eqs. 11, 17; ``clip``: ``lb <= ub``);
+        for a driver who does more than apply the advice (:func:`applies_advice_only`), the physical range:
+        his envelope is in the input rows."""
+        d, a = (profile.d_max_mps2, profile.a_max_mps2) if applies_advice_only(profile) else (self.d_max, self.a_max)
+        cache_key = (key, d, a, clip)
         cached = self._bounds.get(cache_key)
         if cached is None:
-            lo, hi = np.full(self.Nc, profile.d_max_mps2), np.full(self.Nc, profile.a_max_mps2)
+            lo, hi = np.full(self.Nc, d), np.full(self.Nc, a)
             k = key.velocity_slacks + key.position_slacks
             lb = np.concatenate([np.minimum(lo, hi) if clip else lo, np.zeros(k)])
             ub = np.concatenate([hi, np.full(k, np.inf)])
@@ -503,7 +566,7 @@ class ChdvMpc:
             prof = profiles[c]
             one = len(parts) == 1
             families, h_part = pb.rows, (h if one else h[sel])
-            if prof.comfort_jerk_mps3 is None and Rows.JERK_UP in pb.bounds:  # his QP has no input rows
+            if not has_driver_rows(prof) and Rows.DRIVER_UP in pb.bounds:  # his QP has no input rows
                 keep = [b for b, family in enumerate(pb.rows) if family.state != "u"]
                 families = tuple(pb.rows[b] for b in keep)
                 h_part = h_part[:, np.concatenate([np.arange(b * Np, (b + 1) * Np) for b in keep])]

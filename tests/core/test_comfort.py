@@ -84,13 +84,13 @@ def test_the_advice_stays_within_the_comfort_jerk(role: str) -> None:
     0.5 m/s^2 from the applied one and every input within its envelope."""
     free = near_problem(None, role)
     ((_, group),) = MPC.cast(free, np.arange(1), 0, profiles(None))
-    assert Rows.JERK_UP not in group.structure.key.rows  # type: ignore[attr-defined]
+    assert Rows.DRIVER_UP not in group.structure.key.rows  # type: ignore[attr-defined]
     jump = solve_group(NativePiqp(), group)
     assert abs(jump.x[0, 0]) > 1.0
     pb = near_problem(2.5, role)
     ((_, group),) = MPC.cast(pb, np.arange(1), 0, profiles(2.5))
     rows = group.structure.key.rows  # type: ignore[attr-defined]
-    assert rows[-2:] == (Rows.JERK_UP, Rows.JERK_DOWN)
+    assert rows[-2:] == (Rows.DRIVER_UP, Rows.DRIVER_DOWN)
     sol = solve_group(NativePiqp(), group)
     U = sol.x[0, :NC]
     assert abs(U[0]) <= 2.5 * TAU + 1e-6
@@ -102,15 +102,15 @@ def test_a_profile_without_comfort_gets_the_qp_it_had() -> None:
     the very QP of problems without them: the rows are dropped, not left slack."""
     plain = near_problem(None)
     mixed = near_problem([np.inf, 2.5])  # run 0: profile 0, no comfort; run 1: profile 1, 2.5 m/s^3
-    assert Rows.JERK_UP in mixed.bounds
+    assert Rows.DRIVER_UP in mixed.bounds
     ((_, a),) = MPC.cast(plain, np.arange(1), 0, profiles(None))
     both = [profiles(None)[0], profiles(2.5)[0]]
     (sel_b, b), (sel_c, c) = sorted(MPC.cast(mixed, np.arange(2), 0, both), key=lambda part: int(part[0][0]))
     assert sel_b.tolist() == [0] and sel_c.tolist() == [1]
-    assert a.structure is b.structure and Rows.JERK_UP not in b.structure.key.rows  # type: ignore[attr-defined]
+    assert a.structure is b.structure and Rows.DRIVER_UP not in b.structure.key.rows  # type: ignore[attr-defined]
     np.testing.assert_array_equal(a.h, b.h)
     np.testing.assert_array_equal(a.q, b.q)
-    assert Rows.JERK_UP in c.structure.key.rows  # type: ignore[attr-defined]
+    assert Rows.DRIVER_UP in c.structure.key.rows  # type: ignore[attr-defined]
 
 
 def test_velocity_rows_ask_only_for_what_the_comfort_jerk_reaches() -> None:
@@ -120,7 +120,7 @@ def test_velocity_rows_ask_only_for_what_the_comfort_jerk_reaches() -> None:
     free = near_problem(None, tcav_a=-20.0)
     ramped = near_problem(2.5, tcav_a=-20.0)
     np.testing.assert_allclose(free.bounds[Rows.VELOCITY][0], 30.0 + LO * MPC.k_t + 1e-4)
-    down = ramped.bounds[Rows.JERK_DOWN][0]
+    down = ramped.bounds[Rows.DRIVER_DOWN][0]
     want = np.maximum(30.0 - 20.0 * MPC.k_t, 30.0 + TAU * np.cumsum(down) + 1e-4)
     np.testing.assert_allclose(ramped.bounds[Rows.VELOCITY][0], want)
     assert np.all(ramped.bounds[Rows.VELOCITY][0] >= free.bounds[Rows.VELOCITY][0])
@@ -150,8 +150,8 @@ def test_an_emergency_input_is_not_limited_by_comfort() -> None:
     t = DriverTable.empty(1)
     t.set(0, 0, replace(CooperationProfile("p"), comfort_jerk_mps3=2.5))
     z = np.zeros((1, 4))
-    normal = apply(z - 5.08, None, z, t, np.array([0]), None, None, 2.0, (LO, HI), TAU)
-    urgent = apply(z - 5.08, None, z, t, np.array([0]), None, None, 2.0, (LO, HI), TAU, z.astype(bool) | True)
+    normal = apply(z - 5.08, None, z, t, np.array([0]), None, None, (LO, HI), TAU)
+    urgent = apply(z - 5.08, None, z, t, np.array([0]), None, None, (LO, HI), TAU, z.astype(bool) | True)
     assert normal.u[0, 0] == pytest.approx(-0.5) and normal.comfort[0, 0]
     assert urgent.u[0, 0] == -5.08 and not urgent.comfort[0, 0]
 

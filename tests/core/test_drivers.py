@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from cavlc.core import dynamics
 from cavlc.core.config import CavStart, CooperationProfile, Drivers, Scenario, builtin_profiles
-from cavlc.core.drivers import DriverTable, apply, idm_acceleration, is_human, needed_braking
+from cavlc.core.drivers import DriverTable, apply, idm_acceleration, is_human, needed_braking, safety_cap
 from cavlc.core.loop import run_batch, run_scenario
 from cavlc.core.records import RunResult
 from cavlc.core.safety import check_trace
@@ -31,9 +31,10 @@ def one(advised: float, *, own: float | None = None, last: float = 0.0, brake: f
         noise: float | None = None, **fields: object) -> tuple[float, bool, bool]:  # fmt: skip
     t = table(**fields)
     cols = np.zeros((1, 4))
+    cap = None if brake is None else safety_cap(cols + brake, t.keeps_safe, IDM.decel_mps2, LIMITS[0])
     a = apply(
         cols + advised, None if own is None else cols + own, cols + last, t, np.array([0]),
-        None if noise is None else cols + noise, None if brake is None else cols + brake, IDM.decel_mps2, LIMITS, 0.2,
+        None if noise is None else cols + noise, cap, LIMITS, 0.2,
     )  # fmt: skip
     return float(a.u[0, 0]), bool(a.comfort[0, 0]), bool(a.safety[0, 0])
 
