@@ -17,8 +17,11 @@ ahead (PHDV1): :math:`s(x_k - b_k) \le \sigma_k` (gap ``l1`` and circles, eqs.
 13-1..3, 14-1..3), :math:`s(v_k - v^b_k) \le \delta_k` on the first ``nv``
 rows and :math:`\le 0` on the rest, the hard same-lane rows
 :math:`s(x_k - c_k) \le 0` and secondary-collision rows
-:math:`-s(x_k - e_k) \le 0` (eqs. 13-4, 14-4 over the horizon), and the input
-range of the cooperation profile (eq. 11).
+:math:`-s(x_k - e_k) \le 0` (eqs. 13-4, 14-4 over the horizon), the driver's
+envelope :math:`w^-_k \le u_{\min(k, N_c)} \le w^+_k` where his profile has one
+(``docs/model.md`` 3.19, 3.20), and the input range of the cooperation profile
+(eq. 11), or the physical range for a driver who does more than apply the
+advice (his envelope then bounds what he applies).
 
 Everything that changes from step to step is a ``cp.Parameter``; the problem
 is built (and compiled, on its first solve) once per *structure*: side,
@@ -91,6 +94,7 @@ class Structure:
     slack_weight: float  # P of the cooperation profile
     lane: bool  # same-lane rows present
     secondary: bool  # secondary-collision rows present
+    driver: bool  # the driver's envelope rows present
     applied: bool  # the jerk term includes (u_1 - u_prev)^2
 
 
@@ -105,6 +109,7 @@ class CvxpyNearMpc:
         self.Sx, self.Sv = Mu[0::2], Mu[1::2]  # response of position / speed to U
         self.Q, self.R, self.w_jerk = w.q_tracking, w.r_input, w.jerk
         self.gap_slack_weight = scenario.controller.gap_slack_weight
+        self.physical = (scenario.limits.d_max_mps2, scenario.limits.a_max_mps2)
         self.solve_options = solve_options
         self._problems: dict[Structure, tuple[cp.Problem, dict[str, cp.Parameter], list[cp.Variable]]] = {}
         self.compile_s = 0.0  # wall time of the first solve of each structure (cvxpy's compile + solve)
@@ -120,8 +125,14 @@ class CvxpyNearMpc:
             slack_weight=pb.profile.slack_weight,
             lane=Rows.SAME_LANE in pb.bounds,
             secondary=Rows.SECONDARY in pb.bounds,
+            driver=Rows.DRIVER_UP in pb.bounds and self.has_envelope(pb.profile),
             applied=pb.u_prev is not None and self.w_jerk > 0.0,
         )
+
+    @staticmethod
+    def has_envelope(p: CooperationProfile) -> bool:
+        """docs/model.md 3.19/3.20: a comfort jerk, a compliance below 1 or a safety layer."""
+        return p.comfort_jerk_mps3 is not None or p.compliance != 1.0 or p.keeps_safe
 
     def _build(self, st: Structure) -> tuple[cp.Problem, dict[str, cp.Parameter], list[cp.Variable]]:
         Np, Nc, s = self.Np, self.Nc, st.side
@@ -140,6 +151,9 @@ class CvxpyNearMpc:
             par["e"] = cp.Parameter(Np)  # secondary-collision bounds [m]
         if st.applied:
             par["u_prev"] = cp.Parameter()  # input applied last step [m/s^2]
+        if st.driver:
+            par["wd"] = cp.Parameter(Np)  # the driver's envelope, over the inputs of steps 1..Np [m/s^2]
+            par["wu"] = cp.Parameter(Np)
         u = cp.Variable(Nc)  # U of eq. 8: the inputs over the control horizon
         x = self.MxX @ par["x0"] + self.Sx @ u  # eq. 8
         v = self.MxV @ par["x0"] + self.Sv @ u
@@ -171,6 +185,9 @@ class CvxpyNearMpc:
             constraints.append(s * (x - par["c"]) <= 0)
         if st.secondary:
             constraints.append(-s * (x - par["e"]) <= 0)
+        if st.driver:
+            held = u[np.minimum(np.arange(Np), Nc - 1)]  # the input of each predicted step (held after Nc)
+            constraints += [held >= par["wd"], held <= par["wu"]]
         problem = cp.Problem(cp.Minimize(cost), constraints)
         if not problem.is_dpp():
             raise RuntimeError(f"the cvxpy problem of {st} is not DPP: every solve would recompile")
@@ -193,6 +210,11 @@ class CvxpyNearMpc:
         par["vr"].value = pb.v_track
         # the cooperation profile's input range (eq. 11); level 2 clips it so that lo <= hi (docs/model.md 3.8)
         lo, hi = pb.profile.d_max_mps2, pb.profile.a_max_mps2
+        if st.driver and (pb.profile.compliance != 1.0 or pb.profile.keeps_safe):
+            lo, hi = self.physical  # what he applies is bounded by his envelope
+        if st.driver:
+            par["wd"].value = pb.bounds[Rows.DRIVER_DOWN]
+            par["wu"].value = pb.bounds[Rows.DRIVER_UP]
         par["lo"].value = np.full(self.Nc, min(lo, hi) if level >= 2 else lo)
         par["hi"].value = np.full(self.Nc, hi)
         if st.lane:

@@ -155,6 +155,9 @@ def test_the_defaults_are_the_recorded_calibration() -> None:
     from cavlc.experiments.calibration import CALIBRATED
 
     by_name = {str(c["parameter"]).split(" ")[0]: c["value"] for c in CALIBRATED}
+    assert by_name["reading"] == "FHDVs"  # Figure 9's '50%' as the shipped sweep has it
+    fig9 = (Path(__file__).resolve().parent.parent / "scenarios" / "fig9_bilane.yaml").read_text()
+    assert "lane_changes.*.chdvs.FHDV?.cooperation: active" in fig9
     assert config.Headway().time_gap_s == by_name["traffic.headway.time_gap"]
     assert by_name["cooperation.inactive.a_max"] == config.INACTIVE_RANGE_MPS2
     inactive = config.Scenario(name="x", lane_changes=()).profile("inactive")

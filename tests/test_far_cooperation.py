@@ -11,6 +11,7 @@ from cavlc.core.config import Scenario
 from cavlc.core.loop import run_batch
 from cavlc.core.safety import check_trace
 from cavlc.experiments.plan import plan_sweep, sample_scenario
+from cavlc.experiments.readings import apply_readings, preset
 from cavlc.experiments.report import quick
 from cavlc.scenario import load_scenario
 
@@ -18,8 +19,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def samples(sweep: str, ids: list[str], **changes: object) -> list[Scenario]:
-    """The samples ``ids`` of a shipped sweep's quick grid, with ``changes`` (``section__field``) applied."""
-    base = quick(load_scenario(ROOT / "scenarios" / sweep))
+    """The samples ``ids`` of a shipped sweep's quick grid under the paper-literal preset (where they were
+    found), with ``changes`` (``section__field``) applied."""
+    key = {"fig9_bilane.yaml": "fig9", "fig10_location.yaml": "fig10"}[sweep]
+    base = apply_readings(quick(load_scenario(ROOT / "scenarios" / sweep)), key, dict(preset("paper-literal").choices))
     for key, value in changes.items():
         section, name = key.split("__")
         base = dataclasses.replace(base, **{section: dataclasses.replace(getattr(base, section), **{name: value})})

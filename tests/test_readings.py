@@ -87,7 +87,7 @@ def test_bad_readings_say_what_was_expected() -> None:
     result = CliRunner().invoke(app, ["reproduce", "--quick", "--reading", "fig7_wait=3 s"])
     assert result.exit_code == 2 and "found '3 s'" in result.output
     result = CliRunner().invoke(app, ["reproduce", "--quick", "--preset", "paper"])
-    assert result.exit_code == 2 and "expected a preset among paper-literal, plausible" in result.output
+    assert result.exit_code == 2 and "expected a preset among plausible, paper-literal" in result.output
 
 
 def test_readings_command_lists_readings_and_presets() -> None:
@@ -95,7 +95,7 @@ def test_readings_command_lists_readings_and_presets() -> None:
     assert result.exit_code == 0
     for r in READINGS:
         assert f"{r.name}: " in result.output
-    assert f"preset {DEFAULT_PRESET} (the defaults)" in result.output and "preset plausible:" in result.output
+    assert f"preset {DEFAULT_PRESET} (the defaults)" in result.output and "preset paper-literal:" in result.output
 
 
 @pytest.fixture
@@ -110,16 +110,18 @@ def tiny_grid(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.usefixtures("tiny_grid")
 def test_reproduce_with_a_preset_says_which_readings_it_ran(tmp_path: Path) -> None:
     result = CliRunner().invoke(
-        app, ["reproduce", "--quick", "--preset", "plausible", "--reading", "far_rows=cooperation", "--out",
+        app, ["reproduce", "--quick", "--preset", "paper-literal", "--reading", "far_rows=cooperation", "--out",
               str(tmp_path), "-j", "1"],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     doc = json.loads((tmp_path / "summary.json").read_text())
-    want = {**dict(preset("plausible").choices), "far_rows": "cooperation"}
-    assert doc["preset"] == "plausible" and doc["readings"] == want
+    want = {**dict(preset("paper-literal").choices), "far_rows": "cooperation"}
+    assert doc["preset"] == "paper-literal" and doc["readings"] == want
     text = (tmp_path / "report.md").read_text()
     assert (
-        "**Readings** (preset `plausible`" in text and "| `far_rows` |" in text and "| cooperation | physical |" in text
+        "**Readings** (preset `paper-literal`" in text
+        and "| `far_rows` |" in text
+        and "| cooperation | planned |" in text
     )
 
 
@@ -149,17 +151,23 @@ def test_sensitivity_moves_one_reading_at_a_time(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "expected a reading among" in bad.output
 
 
-def test_run_under_the_plausible_preset_is_a_healthy_run() -> None:
-    """The README's bi-lane scenario under --preset plausible: both lane changes complete, no QP fails, no
-    fallback, every CHDV's |jerk| within the drivers' 2.5 m/s^3, and the independent check is clean."""
+@pytest.mark.parametrize("flags", [[], ["--preset", "plausible"]], ids=["defaults", "preset"])
+def test_the_readmes_run_is_a_healthy_run(flags: list[str]) -> None:
+    """The README's bi-lane scenario with the defaults (the plausible preset): both lane changes complete, no
+    QP fails, no fallback, every CHDV's |jerk| within the drivers' 2.5 m/s^3, and the independent check is
+    clean; under paper-literal the same file starts with fallback inputs and jerks far past it."""
     result = CliRunner().invoke(app, ["run", str(ROOT / "scenarios" / "bilane.yaml"), "--no-record", "--json",
-                                      "--preset", "plausible"])  # fmt: skip
+                                      *flags])  # fmt: skip
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
     assert doc["completed"] and doc["safety"]["ok"]
     for lc in doc["lane_changes"]:
         assert lc["status"] == "completed" and lc["qp_failed"] == 0 and lc["fallbacks"] == 0
         assert lc["max_abs_jerk_mps3"] <= 2.5 + 1e-9
+    literal = CliRunner().invoke(app, ["run", str(ROOT / "scenarios" / "bilane.yaml"), "--no-record", "--json",
+                                       "--preset", "paper-literal"])  # fmt: skip
+    lcs = json.loads(literal.stdout)["lane_changes"]
+    assert max(lc["max_abs_jerk_mps3"] for lc in lcs) > 10.0 and sum(lc["fallbacks"] for lc in lcs) > 0
     bad = CliRunner().invoke(app, ["run", str(ROOT / "scenarios" / "bilane.yaml"), "--no-record", "--preset", "x"])
     assert bad.exit_code == 2 and "expected a preset among" in bad.output
 

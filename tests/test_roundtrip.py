@@ -219,12 +219,12 @@ def test_profiles_not_given_follow_the_limits_and_slack_weight() -> None:
     range inside the limits)."""
     from cavlc.core.config import INACTIVE_RANGE_MPS2
 
-    text = "name: x\nlimits:\n  d_max: -0.5 m/s^2\nweights: {P: 7}\ncooperation: {inactive: {a_max: 0.2}}\n"
+    text = "name: x\nlimits:\n  d_max: -0.1 m/s^2\nweights: {P: 7}\ncooperation: {inactive: {a_max: 0.2}}\n"
     text += "lane_changes: [{target_lane: 1}]\n"
     s = load_source(parse_source(text.encode(), "limits.yaml"))
-    assert INACTIVE_RANGE_MPS2 > 0.5
-    assert s.profile("active").d_max_mps2 == -0.5 and s.profile("active").a_max_mps2 == 5.08
-    assert s.profile("inactive").d_max_mps2 == -0.5 and s.profile("inactive").a_max_mps2 == 0.2
+    assert INACTIVE_RANGE_MPS2 > 0.1
+    assert s.profile("active").d_max_mps2 == -0.1 and s.profile("active").a_max_mps2 == 5.08
+    assert s.profile("inactive").d_max_mps2 == -0.1 and s.profile("inactive").a_max_mps2 == 0.2
     assert {p.slack_weight for p in s.cooperation} == {7.0}
 
 

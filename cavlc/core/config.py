@@ -137,19 +137,22 @@ class CooperationProfile:
     d_max_mps2: float = -5.08  # [m/s^2]
     a_max_mps2: float = 5.08  # [m/s^2]
     slack_weight: float = 15.0  # P for this profile
-    # the human who drives the CHDV (docs/model.md 3.18; cavlc.core.drivers). The defaults apply the
-    # advice as it is: the first release's reading, in which the controller's input is the car's.
+    # the human who drives the CHDV (docs/model.md 3.18; cavlc.core.drivers). The defaults are the
+    # plausible preset's (cavlc.experiments.readings): he keeps safe, seeing the gap 1 s late, and takes
+    # at most ISO 15622's 2.5 m/s^3 from the advice. The first release's reading (the advice is the
+    # car's input): keeps_safe false, reaction_time 0, comfort_jerk null (preset paper-literal).
     compliance: float = 1.0  # share of the advised input applied, beside his own car-following input
-    keeps_safe: bool = False  # the safety layer: brakes up to limits.d_max for the vehicle ahead and its buffer
-    reaction_time_s: float = 0.0  # [s] how late the safety layer sees the gap closing
+    keeps_safe: bool = True  # the safety layer: brakes up to limits.d_max for the vehicle ahead and its buffer
+    reaction_time_s: float = 1.0  # [s] how late the safety layer sees the gap closing
     execution_noise_mps2: float = 0.0  # [m/s^2] standard deviation of a seeded error in the applied input
     comfort_accel_mps2: float | None = None  # [m/s^2] largest |input| he takes from the advice (None: any)
-    comfort_jerk_mps3: float | None = None  # [m/s^3] largest change of his input per second (None: any)
+    comfort_jerk_mps3: float | None = 2.5  # [m/s^3] largest change of his input per second (None: any)
 
 
-#: Half-width of the inactive profile's input range [m/s^2]; not in the paper:
-#: calibrated (cavlc.experiments.calibration.CALIBRATED).
-INACTIVE_RANGE_MPS2 = 1.15625
+#: Half-width of the inactive profile's input range [m/s^2]: the advice an inactive driver takes,
+#: around cruising. Not in the paper: calibrated (cavlc.experiments.calibration.CALIBRATED; the
+#: first release's 1.15625 was fitted in traffic no road carries).
+INACTIVE_RANGE_MPS2 = 0.25
 
 
 def builtin_profiles(limits: Limits | None = None, p_slack: float = 15.0) -> tuple[CooperationProfile, ...]:
@@ -212,10 +215,11 @@ class Controller:
 
     ``tcav_accel_mps2``: the TCAV's longitudinal acceleration during a lane
     change; eq. 3 asks for more than ``a_max^L`` in practice, so the paper's
-    reading is ``min(a, a_max^L) = a_max^L`` (the default, ``None``).
+    literal reading is ``min(a, a_max^L) = a_max^L`` (``None``); the default
+    is ISO 15622's limit on an ACC's acceleration, 2 m/s^2.
     """
 
-    tcav_accel_mps2: float | None = None  # [m/s^2]; None: the paper's min(a, a_max^L)
+    tcav_accel_mps2: float | None = 2.0  # [m/s^2]; None: the paper's min(a, a_max^L)
     abort_on_infeasible: bool = True  # abort back to the lane centre when no safe fallback exists
     circle_margin_m: float = 0.05  # "not touch" margin added to the buffer-circle distance [m]
     tracking_extra_gap_m: float = 1.0  # CHDVs track the required gap plus this [m]
@@ -233,7 +237,7 @@ class Controller:
     # "physical": its best response at limits.d_max / a_max, whatever its cooperation (the first
     # release's reading); "cooperation": at its own profile's d_max / a_max; "planned": where it planned
     # to be at the last step (its MPC's prediction, moved to its state now), else as "cooperation"
-    far_rows: Literal["physical", "cooperation", "planned"] = "physical"
+    far_rows: Literal["physical", "cooperation", "planned"] = "planned"
 
 
 @dataclass(frozen=True)
@@ -244,7 +248,7 @@ class Headway:
     """
 
     policy: Literal["time_gap", "constant"] = "time_gap"
-    time_gap_s: float = 0.075  # [s]; not in the paper: calibrated (cavlc.experiments.calibration.CALIBRATED)
+    time_gap_s: float = 0.5  # [s]; not in the paper: calibrated (cavlc.experiments.calibration.CALIBRATED)
     standstill_m: float = 3.0  # [m]; not in the paper
 
 
@@ -265,7 +269,7 @@ class Traffic:
     speed_std_mps: float = 1.34112  # 3 mph [m/s]
     headway: Headway = field(default_factory=Headway)
     seed: int = 0
-    generator: Literal["independent", "safe_following"] = "independent"
+    generator: Literal["independent", "safe_following"] = "safe_following"
     # [s] safe_following's floor on the bumper gap over the follower's speed; SUMO's SSM device flags
     # a time gap under 0.5 s (TGAP), ISO 15622 asks ACC for at least 0.8 s
     min_time_gap_s: float = 0.5

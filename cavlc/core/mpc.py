@@ -530,9 +530,10 @@ class ChdvMpc:
 
     def input_bounds(self, key: StructureKey, profile: CooperationProfile, clip: bool) -> tuple[FloatArray, FloatArray]:
         """``lb = [d_max; 0]``, ``ub = [a_max; inf]`` over ``[U; slacks]`` (eqs. 11, 17; ``clip``: ``lb <= ub``);
-        for a driver who does more than apply the advice (:func:`applies_advice_only`), the physical range:
-        his envelope is in the input rows."""
-        d, a = (profile.d_max_mps2, profile.a_max_mps2) if applies_advice_only(profile) else (self.d_max, self.a_max)
+        for a driver who does more than apply the advice (:func:`applies_advice_only`), the physical range
+        where his envelope is in the input rows (a problem built without them keeps his range)."""
+        physical = Rows.DRIVER_UP in key.rows and not applies_advice_only(profile)
+        d, a = (self.d_max, self.a_max) if physical else (profile.d_max_mps2, profile.a_max_mps2)
         cache_key = (key, d, a, clip)
         cached = self._bounds.get(cache_key)
         if cached is None:

@@ -52,29 +52,45 @@ Overrides = dict[str, float]
 PLAUSIBLE_TIME_GAP_S = (0.5, 2.0)
 
 #: The calibration behind the defaults in :mod:`cavlc.core.config` (``Headway.time_gap_s``,
-#: ``INACTIVE_RANGE_MPS2``): ``cavlc calibrate`` on the shipped ``fig7_feasibility.yaml``
-#: (8 x 8 grid, waiting limit 4 s), 10 samples per cell (640 runs per evaluation), grid
-#: T in {0.05, 0.075, 0.1} s x r in {0.75, 1.0, 1.25, 1.5} m/s^2 (after a coarser pass over
-#: T in 0.05..0.25 s and r in 0.25..2 m/s^2), then r bisected at the chosen T.
-#: ``achieved`` is the feasibility at the chosen values in that run.
+#: ``INACTIVE_RANGE_MPS2``) and the one reading chosen by fit: ``cavlc calibrate`` on the shipped
+#: ``fig7_feasibility.yaml`` under the defaults (the plausible preset; 8 x 8 grid, waiting limit 4 s),
+#: 10 samples per cell (640 runs per evaluation), grid T in {0.5, 0.6, 0.8, 1.0, 1.2, 1.5} s x r in
+#: {0.1, 0.25, 0.5, 0.75, 1.0, 1.5} m/s^2. Neither target is bracketed inside the band (the command
+#: exits 1, "not calibrated"): F100 = 0.947..0.998, F0 >= 0.539. ``how`` says what each value is;
+#: ``achieved`` is the feasibility at the shipped value in that run.
 CALIBRATED: tuple[dict[str, object], ...] = (
     {
         "parameter": "traffic.headway.time_gap",
-        "value": 0.075,
+        "value": 0.5,
         "unit": "s",
         "target": "feasibility, 100% active",
         "paper": TARGET_100,
-        "achieved": 0.9391,
+        "achieved": 0.9469,
         "n": 640,
+        "how": "the plausible band's dense edge, the closest grid value to the target (not bracketed: "
+        "F100 rises from 0.947 at 0.5 s to 0.998 at 1.5 s)",
     },
     {
         "parameter": "cooperation.inactive.a_max = -d_max (INACTIVE_RANGE_MPS2)",
-        "value": 1.15625,
+        "value": 0.25,
         "unit": "m/s^2",
         "target": "feasibility, 0% active",
         "paper": TARGET_0,
-        "achieved": 0.3500,
+        "achieved": 0.5813,
         "n": 640,
+        "how": "chosen, not fitted: the target is out of reach at T = 0.5 s (F0 falls with r to 0.539 at "
+        "r = 0.1 m/s^2); 0.25 is kept as advice an inactive driver still takes (5% of the active range)",
+    },
+    {
+        "parameter": "reading fifty_percent",
+        "value": "FHDVs",
+        "unit": "",
+        "target": "bi-lane share > 10 s, 50/50 and 50/100",
+        "paper": "0.42, 0.33",
+        "achieved": "see the reproduction",
+        "n": 0,
+        "how": "chosen by fit among Figure 7's two 50% patterns (the text rules out the near pair: "
+        "docs/experiments.md, readings)",
     },
 )
 

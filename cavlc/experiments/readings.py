@@ -9,11 +9,11 @@ of field settings (SI values, :func:`cavlc.scenario.fields.set_path` paths),
 or new variants for a sweep, applied over a sweep as it was loaded: a reading
 chosen on the command line wins over the file.
 
-A :class:`Preset` chooses one choice of every reading: ``paper-literal`` is
-the first release's reading, literal where the paper is explicit and the
-first release's calibration where it is not; ``plausible`` is the reading
-with traffic that could exist and drivers who behave like drivers
-(``docs/model.md`` 3.16-3.19). ``cavlc reproduce --preset`` runs either,
+A :class:`Preset` chooses one choice of every reading: ``plausible``, the
+defaults, is the reading with traffic that could exist and drivers who behave
+like drivers (``docs/model.md`` 3.16-3.20); ``paper-literal`` is the first
+release's reading, literal where the paper is explicit and the first
+release's calibration where it is not. ``cavlc reproduce --preset`` runs either,
 ``cavlc reproduce --sensitivity`` moves one reading at a time away from a
 preset and reports what each choice does to each headline number.
 """
@@ -114,47 +114,53 @@ READINGS: tuple[Reading, ...] = (
         "(both FHDVs, or both PHDVs)?",
         ("fig9",),
         (
-            Choice("near pair", variants=_fifty("?HDV1")),
             Choice("FHDVs", variants=_fifty("FHDV?")),
+            Choice("near pair", variants=_fifty("?HDV1")),
             Choice("PHDVs", variants=_fifty("PHDV?")),
         ),
-        "the first release's reading, kept as shipped until the comparison of the three is in; note that with "
-        "it Figure 9's 50/50 is Figure 10's 'near' run again, which the paper reports as 0.58 and 0.67",
+        "chosen by fit (docs/experiments.md): the text rules out the near pair (with it Figure 9's 50/50 is "
+        "Figure 10's 'near' run again, which the paper reports as 0.58 and 0.67) and does not choose between "
+        "Figure 7's two 50% patterns; FHDVs gives Figure 9's 50/50 and 50/100 shares, PHDVs does not",
     ),
     Reading(
         "traffic",
         "Initial states: speeds drawn independently of the vehicle ahead, or safe following (3.16)?",
         SWEEP_KEYS,
         (
-            Choice("independent", _all("traffic.generator", "independent")),
             Choice("safe following", _all("traffic.generator", "safe_following")),
+            Choice("independent", _all("traffic.generator", "independent")),
         ),
-        "independent is the first release's draw (documented unsafe: it starts samples on collision courses)",
+        "every same-lane pair can avoid contact by braking (issue 13); independent is the first release's draw, "
+        "documented unsafe: it starts samples on collision courses",
     ),
     Reading(
         "headway",
         "Initial headway's time gap T (gap = 3 m + T v; the paper: 'set based on the initial velocity')",
         SWEEP_KEYS,
         (
-            Choice("0.075 s (first calibration)", _all("traffic.headway.time_gap", 0.075)),
             Choice("0.5 s", _all("traffic.headway.time_gap", 0.5)),
+            Choice("0.075 s (first calibration)", _all("traffic.headway.time_gap", 0.075)),
             Choice("1.0 s", _all("traffic.headway.time_gap", 1.0)),
         ),
-        "the first release's calibration, outside the plausible band (docs/model.md section 7)",
+        "calibrated inside the plausible band 0.5-2 s: the band's dense edge is the closest to the paper's "
+        "feasibility (docs/model.md section 7); 0.075 s is the first release's fit, outside the band",
     ),
     Reading(
         "inactive_range",
-        "An inactive CHDV's input range (+-r m/s^2; the paper: active ones have 'larger rates')",
+        "An inactive CHDV's input range (+-r m/s^2 of advice around cruising; the paper: active ones have "
+        "'larger rates')",
         SWEEP_KEYS,
         (
+            Choice("0.25", (("cooperation.inactive.a_max", 0.25), ("cooperation.inactive.d_max", -0.25))),
             Choice(
                 "1.156 (first calibration)",
                 (("cooperation.inactive.a_max", 1.15625), ("cooperation.inactive.d_max", -1.15625)),
             ),
+            Choice("0.1", (("cooperation.inactive.a_max", 0.1), ("cooperation.inactive.d_max", -0.1))),
             Choice("0.5", (("cooperation.inactive.a_max", 0.5), ("cooperation.inactive.d_max", -0.5))),
-            Choice("2.5", (("cooperation.inactive.a_max", 2.5), ("cooperation.inactive.d_max", -2.5))),
         ),
-        "the first release's calibration to the 0% feasibility",
+        "calibrated to the 0% feasibility (docs/model.md section 7): the lower r, the lower it is; 0.25 is the "
+        "calibration grid's edge, not a fit (the 0.35 is out of reach in plausible traffic)",
     ),
     Reading(
         "inactive_compliance",
@@ -165,56 +171,59 @@ READINGS: tuple[Reading, ...] = (
             Choice("0.5", _all("cooperation.inactive.compliance", 0.5)),
             Choice("0 (none)", _all("cooperation.inactive.compliance", 0.0)),
         ),
-        "the first release's: the controller's input is the car's",
+        "his partial compliance is his narrow range around cruising (inactive_range); a compliance below 1 "
+        "blends in the IDM, whose published 1.5 s time gap brakes hard in traffic at 0.5 s (docs/model.md 3.18)",
     ),
     Reading(
         "keeps_safe",
         "Does every driver brake for the vehicle ahead whatever the advice (3.18)?",
         SWEEP_KEYS,
-        (Choice("no", _all("cooperation.*.keeps_safe", False)), Choice("yes", _all("cooperation.*.keeps_safe", True))),
-        "the first release's: the advice is the input",
+        (Choice("yes", _all("cooperation.*.keeps_safe", True)), Choice("no", _all("cooperation.*.keeps_safe", False))),
+        "a human driver keeps himself safe (issue 13); 'no' is the first release's: the advice is the input",
     ),
     Reading(
         "reaction_time",
         "How late the drivers' safety layer sees the gap closing (3.18)",
         SWEEP_KEYS,
         (
-            Choice("0 s", _all("cooperation.*.reaction_time", 0.0)),
             Choice("1 s", _all("cooperation.*.reaction_time", 1.0)),
+            Choice("0 s", _all("cooperation.*.reaction_time", 0.0)),
         ),
-        "no delay in the first release (it has no safety layer)",
+        "a typical driver's brake reaction time in an expected situation is about 1 s (Green 2000: 0.7-1.5 s)",
     ),
     Reading(
         "comfort_jerk",
         "The jerk a driver accepts ('will not accept a certain threshold level of sharp change in speed', 3.19)",
         SWEEP_KEYS,
         (
-            Choice("none", _all("cooperation.*.comfort_jerk", None)),
             Choice("2.5 m/s^3 (ISO 15622)", _all("cooperation.*.comfort_jerk", 2.5)),
+            Choice("none", _all("cooperation.*.comfort_jerk", None)),
         ),
-        "none in the first release",
+        "ISO 15622's limit on an ACC's average jerk, 2.5 m/s^3; none in the first release",
     ),
     Reading(
         "far_rows",
         "The far CHDV in the near CHDVs' secondary-collision rows (eqs. 13-4, 14-4; docs/model.md 3.6)",
         SWEEP_KEYS,
         (
+            Choice("planned", _all("controller.far_rows", "planned")),
             Choice("physical", _all("controller.far_rows", "physical")),
             Choice("cooperation", _all("controller.far_rows", "cooperation")),
-            Choice("planned", _all("controller.far_rows", "planned")),
         ),
-        "the first release's: the physical limits, whatever the far CHDV's cooperation",
+        "the far CHDV's own plan is what the near one can count on, and the only reading in which far "
+        "cooperation acts (docs/model.md 3.6); physical is the first release's",
     ),
     Reading(
         "tcav_accel",
         "The TCAV's acceleration during a lane change (eq. 3's cap a_max^L, or milder)",
         SWEEP_KEYS,
         (
-            Choice("eq. 3 cap", _all("controller.tcav_accel", None)),
             Choice("2 m/s^2", _all("controller.tcav_accel", 2.0)),
+            Choice("eq. 3 cap", _all("controller.tcav_accel", None)),
             Choice("1 m/s^2", _all("controller.tcav_accel", 1.0)),
         ),
-        "eq. 3 as printed",
+        "ISO 15622's limit on an ACC's acceleration, 2 m/s^2; eq. 3 as printed asks for its cap a_max^L "
+        "(3.02 m/s^2) in every lane change, and in a bi-lane change takes the TCAV past 100 mph",
     ),
 )
 
@@ -238,35 +247,35 @@ class Preset:
 
 PRESETS: tuple[Preset, ...] = (
     Preset(
-        "paper-literal",
-        "the first release's reading: the paper where it is explicit, the first calibration where it is not "
-        "(today's defaults)",
+        "plausible",
+        "traffic that could exist and drivers who behave like drivers (the defaults): safe following at "
+        "T = 0.5 s, every driver keeps safe after 1 s and accepts 2.5 m/s^3, the far CHDV's plan in the near "
+        "rows, the TCAV at 2 m/s^2, inactive drivers take +-0.25 m/s^2 of advice (docs/model.md section 7)",
         tuple((r.name, r.choices[0].name) for r in READINGS),
     ),
     Preset(
-        "plausible",
-        "traffic that could exist and drivers who behave like drivers: safe following at T = 0.5 s (the "
-        "plausible band's dense edge), every driver keeps safe after 1 s and accepts 2.5 m/s^3, the far "
-        "CHDV's plan in the near rows; not yet calibrated (docs/model.md section 7)",
+        "paper-literal",
+        "the first release's reading: the paper where it is explicit, the first calibration where it is not "
+        "(independent speeds at T = 0.075 s, the advice is the car's input, eq. 3's TCAV acceleration)",
         (
             ("fig7_wait", "20 steps (4 s)"),
             ("bilane_wait", "6 s"),
             ("fifty_percent", "near pair"),
-            ("traffic", "safe following"),
-            ("headway", "0.5 s"),
+            ("traffic", "independent"),
+            ("headway", "0.075 s (first calibration)"),
             ("inactive_range", "1.156 (first calibration)"),
             ("inactive_compliance", "1 (all)"),
-            ("keeps_safe", "yes"),
-            ("reaction_time", "1 s"),
-            ("comfort_jerk", "2.5 m/s^3 (ISO 15622)"),
-            ("far_rows", "planned"),
+            ("keeps_safe", "no"),
+            ("reaction_time", "0 s"),
+            ("comfort_jerk", "none"),
+            ("far_rows", "physical"),
             ("tcav_accel", "eq. 3 cap"),
         ),
     ),
 )
 
 #: The preset the shipped defaults are (tested).
-DEFAULT_PRESET = "paper-literal"
+DEFAULT_PRESET = "plausible"
 
 
 def preset(name: str) -> Preset:

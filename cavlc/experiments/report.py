@@ -17,6 +17,7 @@ from typing import Any
 from cavlc.core.config import Scenario
 from cavlc.experiments.calibration import CALIBRATED
 from cavlc.experiments.plan import SweepPlan, plan_sweep, with_reduced_grid
+from cavlc.experiments.readings import DEFAULT_PRESET
 from cavlc.experiments.results import read_results, sweep_hash
 from cavlc.experiments.stats import (
     TIME_LIMIT_S,
@@ -228,7 +229,7 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
         "calibrated": [dict(c) for c in CALIBRATED],
         "predicted": [
             *(f"feasibility {k}" for k in PAPER["feasibility"] if k not in ("0%", "100%")),
-            *(f"bilane_share_over_10s {k}" for k in PAPER["bilane_share_over_10s"]),
+            *(f"bilane_share_over_10s {k}" for k in PAPER["bilane_share_over_10s"] if k in ("0/0", "100/100")),
             *(f"location_share_within_10s {k}" for k in PAPER["location_share_within_10s"]),
         ],
         "findings": qualitative_findings(fig7, fig9),
@@ -437,8 +438,8 @@ def _readings_lines(doc: dict[str, Any]) -> list[str]:
 
     chosen = doc.get("readings", {})
     lines = [
-        f'**Readings** (preset `{doc.get("preset") or "none"}`; `docs/experiments.md`, "Readings"): the questions the '
-        "paper leaves open, as this run answers them; they are chosen, not fitted.",
+        f'**Readings** (preset `{doc.get("preset") or DEFAULT_PRESET}`; `docs/experiments.md`, "Readings"): the '
+        "questions the paper leaves open, as this run answers them; they are chosen, not fitted.",
         "",
         "| reading | question | this run | the shipped sweeps' |",
         "| --- | --- | --- | --- |",
@@ -463,12 +464,13 @@ def reproduction_report(
         "# Reproduction of Du et al. (TRB 2021): our numbers beside the paper's",
         "",
         "**Calibrated and predicted.** Two free parameters of the model, which the paper does not give, were",
-        "calibrated (`cavlc calibrate`, `docs/model.md`) to two of its numbers; every other number below is a",
-        "prediction of the model, not a fit:",
+        "calibrated (`cavlc calibrate`, `docs/model.md` section 7) toward two of its numbers, inside plausible",
+        "bands, and one reading was chosen by fit; every other number below is a prediction of the model:",
         "",
         *(
-            f"- `{c['parameter']}` = {c['value']} {c['unit']}, calibrated to the {c['target']} = {c['paper']} "
-            f"(it gave {c['achieved']} on {c['n']} runs of the calibration)"
+            f"- `{c['parameter']}` = {c['value']} {c['unit']}".rstrip()
+            + f", toward the {c['target']} = {c['paper']}: {c.get('how', 'calibrated')}"
+            + (f" (it gave {c['achieved']} on {c['n']} runs of the calibration)" if c["n"] else "")
             for c in doc["calibrated"]
         ),
         "",
@@ -502,13 +504,17 @@ def reproduction_report(
     for key, label in labels.items():
         for name, paper in PAPER[key].items():
             mark = " *calibrated*" if key == "feasibility" and name in ("0%", "100%") else ""
+            if key == "bilane_share_over_10s" and name in ("50/50", "50/100"):
+                mark = " *reading chosen by fit*"
             lines.append(f"| {label.format(name)}{mark} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
     lines += [
         f"| collisions (safety violations, step by step) | 0 (claimed) | {doc['collisions']} | |",
         "",
-        "Rows marked *calibrated* were fitted; all others are predictions. Samples with any safety violation: "
+        "Rows marked *calibrated* were calibrated toward (not necessarily reached), the rows of the reading "
+        "chosen by fit depend on that choice; all others are predictions. Samples with any safety violation "
+        "(the independent check, step by step): "
         + ", ".join(f"{k} {v['samples']} of {v['of']}" for k, v in doc["samples_with_violations"].items())
-        + " (same-lane contacts between target-lane CHDVs while the TCAV waits, `docs/model.md` section 6).",
+        + ".",
         "",
         "The paper's bi-lane 50/100 number is its share *within* 10 s (67%), shown here as 1 - 0.67 = 0.33 over 10 s;",
         'for 100/100 it reports only "little further gain".',

@@ -606,7 +606,7 @@ def _dump(obj: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, f in public_fields(type(obj)).items():
         value = getattr(obj, f.name)
-        if value is None:
+        if value is None and f.default is None:  # null where the default is not: written, so it loads back
             continue
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             out[key] = _dump(value)

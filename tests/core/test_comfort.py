@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from core_helpers import scenario
+from core_helpers import advice_only, scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -26,7 +26,8 @@ LO, HI = -5.08, 5.08
 
 
 def profiles(jerk: float | None) -> list[CooperationProfile]:
-    return [replace(SC.profile("active"), comfort_jerk_mps3=jerk), SC.profile("inactive")]
+    """The first release's drivers, the active one with comfort jerk ``jerk``."""
+    return [replace(advice_only(SC.profile("active")), comfort_jerk_mps3=jerk), advice_only(SC.profile("inactive"))]
 
 
 @settings(max_examples=60, deadline=None)

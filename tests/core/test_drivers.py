@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from core_helpers import lane_change
+from core_helpers import advice_only, first_release, lane_change
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -23,7 +23,7 @@ LIMITS = (-5.08, 5.08)
 
 def table(**fields: object) -> DriverTable:
     t = DriverTable.empty(1)
-    t.set(0, 0, replace(CooperationProfile("p"), **fields))  # type: ignore[arg-type]
+    t.set(0, 0, replace(advice_only(CooperationProfile("p")), **fields))  # type: ignore[arg-type]
     return t
 
 
@@ -39,11 +39,18 @@ def one(advised: float, *, own: float | None = None, last: float = 0.0, brake: f
     return float(a.u[0, 0]), bool(a.comfort[0, 0]), bool(a.safety[0, 0])
 
 
-def test_a_driver_with_the_defaults_applies_the_advice_bit_for_bit() -> None:
-    assert not is_human(CooperationProfile("active"))
-    assert all(not is_human(p) for p in builtin_profiles())
+def test_a_driver_who_only_applies_the_advice_applies_it_bit_for_bit() -> None:
+    assert not is_human(advice_only(CooperationProfile("active")))
+    assert all(not is_human(advice_only(p)) for p in builtin_profiles())
     for u in (-5.08, -1.0000000000000002, 0.0, 0.3, 5.08):
         assert one(u) == (u, False, False)
+
+
+def test_the_default_driver_keeps_safe_late_and_takes_a_comfortable_jerk() -> None:
+    """The defaults are the plausible preset's driver: safety layer after 1 s, ISO 15622's 2.5 m/s^3."""
+    for p in (CooperationProfile("x"), *builtin_profiles()):
+        assert is_human(p) and p.keeps_safe and p.reaction_time_s == 1.0 and p.comfort_jerk_mps3 == 2.5
+        assert p.compliance == 1.0 and p.execution_noise_mps2 == 0.0
 
 
 def test_compliance_blends_the_advice_with_the_drivers_own_input() -> None:
@@ -101,10 +108,9 @@ def test_needed_braking_matches_the_leaders_speed_within_the_room(room: float, d
 
 def closing_follower(safe: bool) -> Scenario:
     """FHDV2 12 m behind FHDV1 (bumper to bumper) and 8 m/s faster; both drivers take no more than 1 m/s^2
-    from the advice, for comfort. Their MPCs have the active range, so FHDV2's advice is a QP's (harder than
-    1 m/s^2), not an emergency input, until it runs out of room."""
-    driver = replace(builtin_profiles()[0], comfort_accel_mps2=1.0, keeps_safe=safe)
-    profs = (*builtin_profiles(), replace(driver, name="comfy"))
+    from the advice, for comfort (no comfort jerk: the first release's drivers otherwise). Their MPCs have
+    the active range, so FHDV2's advice is a QP's (harder than 1 m/s^2), not an emergency input, until it
+    runs out of room."""
     over = {
         "FHDV2": {"position_m": -40.0, "speed_mps": 33.0, "cooperation": "comfy"},
         "FHDV1": {"position_m": -24.0, "speed_mps": 25.0, "cooperation": "comfy"},
@@ -113,7 +119,9 @@ def closing_follower(safe: bool) -> Scenario:
     }
     lc = lane_change(0, 1, "inactive", **over)
     timing = replace(Scenario(name="x", lane_changes=(lc,)).timing, max_wait_s=2.0, max_time_s=4.0)
-    return Scenario(name="closing", lane_changes=(lc,), cav=CavStart(speed_mps=25.0), cooperation=profs, timing=timing)
+    base = first_release(Scenario(name="closing", lane_changes=(lc,), cav=CavStart(speed_mps=25.0), timing=timing))
+    driver = replace(base.profile("active"), name="comfy", comfort_accel_mps2=1.0, keeps_safe=safe)
+    return replace(base, cooperation=(*base.cooperation, driver))
 
 
 def closest(run: RunResult, a: str, b: str) -> float:

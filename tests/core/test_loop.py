@@ -10,7 +10,7 @@ from typing import get_args
 import numpy as np
 import pytest
 import qpsolvers
-from core_helpers import BENIGN_HEADWAY, lane_change, scenario
+from core_helpers import BENIGN_HEADWAY, first_release, lane_change, scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -50,7 +50,7 @@ def tight_gap(cooperation: str, v: float = 30.0) -> Scenario:
         "PHDV2": {"position_m": 25.0, "speed_mps": v},
     }
     lc = lane_change(0, 1, cooperation, **over)
-    return Scenario(name="tight", lane_changes=(lc,), cav=CavStart(speed_mps=v))
+    return first_release(Scenario(name="tight", lane_changes=(lc,), cav=CavStart(speed_mps=v)))
 
 
 def series(cols: dict, vehicle: str, name: str) -> np.ndarray:  # type: ignore[type-arg]
@@ -198,7 +198,8 @@ def test_qp_failure_mid_manoeuvre_is_an_event_with_a_safe_fallback(status: QPSta
 
 def squeeze(f_pos: float, p_pos: float, abort: bool = True) -> Scenario:
     """Adversarial drivers (not in the paper): FHDV1 can only accelerate (>= 2 m/s^2), PHDV1 only
-    brake (<= -3 m/s^2), so a lane change that starts feasibly becomes infeasible mid-manoeuvre."""
+    brake (<= -3 m/s^2), so a lane change that starts feasibly becomes infeasible mid-manoeuvre (the first
+    release's drivers, who apply the advice at once: a comfort jerk would slow the squeeze)."""
     profs = (
         *builtin_profiles(),
         CooperationProfile("brakes", "soft", -5.08, -3.0),
@@ -211,12 +212,14 @@ def squeeze(f_pos: float, p_pos: float, abort: bool = True) -> Scenario:
         "PHDV2": {"position_m": p_pos + 20, "speed_mps": 30.0},
     }
     lc = lane_change(0, 1, ["active", "pushes", "brakes", "active"], **over)
-    return Scenario(
-        name="squeeze",
-        lane_changes=(lc, lane_change(1, 2)),
-        cav=CavStart(speed_mps=30.0),
-        cooperation=profs,
-        controller=Controller(abort_on_infeasible=abort),
+    return first_release(
+        Scenario(
+            name="squeeze",
+            lane_changes=(lc, lane_change(1, 2)),
+            cav=CavStart(speed_mps=30.0),
+            cooperation=profs,
+            controller=Controller(abort_on_infeasible=abort),
+        )
     )
 
 
@@ -297,10 +300,15 @@ def test_every_run_ends_with_an_outcome_and_a_safety_report(
     assert len(cols["step"]) == len(res.trace)
 
 
+#: OSQP (ADMM) stops at 1e-3 by default, above the solver boundary's residual check (1e-6): every QP of the
+#: drivers' envelopes would count as failed. A user who picks it sets its tolerances.
+TIGHT = {"osqp": (("eps_abs", 1e-9), ("eps_rel", 1e-9), ("max_iter", 20000))}
+
+
 @pytest.mark.parametrize("backend", sorted(set(qpsolvers.available_solvers) - {"piqp"}))
 def test_other_backends_run_the_same_loop(backend: str) -> None:
     base = scenario(2, "active", seed=4)
-    other = replace(base, solver=SolverConfig(backend=backend))
+    other = replace(base, solver=SolverConfig(backend=backend, options=TIGHT.get(backend, ())))
     a, b = run_scenario(base), run_scenario(other)
     assert [o.status for o in a.outcomes] == [o.status for o in b.outcomes]
     assert check_trace(b.trace_columns(), other).ok
