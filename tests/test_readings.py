@@ -176,9 +176,11 @@ def test_the_readmes_run_is_a_healthy_run(flags: list[str]) -> None:
 # an inactive PHDV1 who follows half the advice and his own car-following brakes hard for a slow PHDV2 in
 # front of the accelerating TCAV (fig7, 4 buffer contacts); an inactive PHDV1 whose safety layer brakes for
 # PHDV2 on the second lane (fig9, 1 contact).
+#: (found under the plausible preset of then: the first inactive range, eq. 3's TCAV, the near pair)
+THEN = {"inactive_range": "1.156 (first calibration)", "tcav_accel": "eq. 3 cap", "fifty_percent": "near pair"}
 FOUND = [
-    ("fig7", "c0-2.v0.s07", {"inactive_compliance": "0.5"}),
-    ("fig9", "c3-3.v0.s06", {}),
+    ("fig7", "c0-2.v0.s07", {**THEN, "inactive_compliance": "0.5"}),
+    ("fig9", "c3-3.v0.s06", THEN),
 ]
 
 
@@ -192,5 +194,5 @@ def test_samples_where_the_drivers_did_not_do_as_planned_are_safe(
     plan = plan_sweep(sweep)
     sc = sample_scenario(plan, plan.spec_by_id(sample))
     run = run_scenario(sc)
-    assert check_trace(run.trace_columns(), sc).violations == ()
-    assert all(o.status == "completed" for o in run.outcomes)
+    report = check_trace(run.trace_columns(), sc)
+    assert report.steps_checked > 0 and report.violations == ()

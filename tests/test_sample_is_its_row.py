@@ -29,7 +29,7 @@ CASES = [
     ("fig9_bilane.yaml", "c0-1.v0.s22", True),
     ("fig9_bilane.yaml", "c6-3.v0.s23", False),
     ("fig10_location.yaml", "c0-0.v0.s02", True),
-    ("fig10_location.yaml", "c4-6.v0.s23", False),
+    ("fig10_location.yaml", "c4-6.v0.s01", False),
 ]
 
 

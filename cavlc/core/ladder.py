@@ -184,9 +184,14 @@ def fallback_inputs(mpc: ChdvMpc, pb: Problems, rows: IntArray) -> FloatArray:
     """Level 3: per run, the constant input among (brake, hold, accelerate) with the largest clearance.
 
     Same-lane clearance first (a violation there is a collision course),
-    then the clearance to the ``POSITION`` rows. The candidates are the
-    physical limits ``limits.d_max``/``a_max``, not the profile's: even an
-    inactive driver brakes fully to avoid a crash.
+    then the clearance to the ``POSITION`` rows; where the TCAV has left its
+    lane's centre toward the near CHDV's lane (``Problems.tcav_in_lane``:
+    changing or aborting, not waiting) its ``POSITION`` rows are a vehicle
+    there too, and the worst of both comes
+    first (a near CHDV squeezed between a far one and the TCAV does not
+    escape one into the other). The candidates are the physical limits
+    ``limits.d_max``/``a_max``, not the profile's: even an inactive driver
+    brakes fully to avoid a crash.
     """
     x0 = pb.x0[rows]
     free = rowdot(mpc.MxX, x0)
@@ -197,7 +202,8 @@ def fallback_inputs(mpc: ChdvMpc, pb: Problems, rows: IntArray) -> FloatArray:
         x = free + rowdot(mpc.Sx, np.full((len(rows), mpc.Nc), u))
         clear = mpc.clearance(sub, x)
         lane = mpc.lane_clearance(sub, x)
-        keys = list(zip(np.minimum(lane, 0.0).tolist(), clear.tolist(), strict=True))
+        first = lane if sub.tcav_in_lane is None else np.where(sub.tcav_in_lane, np.minimum(lane, clear), lane)
+        keys = list(zip(np.minimum(first, 0.0).tolist(), clear.tolist(), strict=True))
         if best_key is None:
             best_key, best_u[:] = keys, u
             continue

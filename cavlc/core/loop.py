@@ -454,11 +454,49 @@ class _Batch:
             response = np.where(c == 1.0, response, np.clip(own + c * (response - own), *self.limits))
         if mode == "cooperation":
             return state, response, None, ramp
-        # its MPC's prediction of the last step, one step on (the last position held at its speed), moved to
-        # where it is now
+        return state, response, self._far_plan(idx, far)[0], ramp
+
+    def _far_plan(self, idx: IntArray, far: int) -> tuple[FloatArray, FloatArray]:
+        """Where the far CHDV of role index ``far`` plans to be, ``(x, v)`` each ``(k, Np)``: its MPC's
+        prediction of the last step, one step on (the last position held at its speed), moved to where it is
+        now; NaN rows where it has none yet (the first step of a lane change)."""
         px, pv = self.far_plan_x[idx, far], self.far_plan_v[idx, far]
-        on = np.concatenate([px[:, 1:], (px[:, -1] + pv[:, -1] * self.tau)[:, None]], axis=1)
-        return state, response, on + (state[:, 0] - px[:, 0])[:, None], ramp
+        on_x = np.concatenate([px[:, 1:], (px[:, -1] + pv[:, -1] * self.tau)[:, None]], axis=1)
+        on_v = np.concatenate([pv[:, 1:], pv[:, -1:]], axis=1)
+        return on_x + (self.cx[idx, far] - px[:, 0])[:, None], on_v
+
+    def _far_motion(self, idx: IntArray, far: int) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_far_plan`, at constant speed where it has none yet."""
+        x, v = self._far_plan(idx, far)
+        x0, v0 = self.cx[idx, far, None], self.cv[idx, far, None]
+        unknown = np.isnan(x[:, :1])
+        return np.where(unknown, x0 + v0 * self.mpc.k_t[None, :], x), np.where(unknown, v0, v)
+
+    def _room_ahead(self, idx: IntArray, plans: Plans) -> FloatArray:
+        """Per run, the margin [m] (>= 0: room) the TCAV's plan leaves PHDV1 behind PHDV2 (not in the paper;
+        docs/model.md 3.21): over the horizon the TCAV stays ``g1 + g2`` behind where PHDV2 will be
+        (``g1 = max(l1, 2R + m)``, ``g2 = max(l2, 2R + m)``), and at its end it can still match PHDV2's
+        speed braking at ``limits.d_max`` with that room left. Without it the near QPs, which see 2 s ahead,
+        accept a plan that squeezes PHDV1 between the TCAV and a slower PHDV2 a few steps later. ``inf`` for
+        plans without a path to the target lane (waiting in the lane, aborting)."""
+        to_target = plans.has_path & (np.abs(plans.y_end - self.y_target[idx]) < 1e-9)
+        return np.where(to_target, self._room(idx, plans, P2), np.inf)
+
+    def _room(self, idx: IntArray, plans: Plans, far: int) -> FloatArray:
+        """The margin [m] the TCAV's plan leaves the near CHDV between it and the far CHDV ``far`` (P2 ahead,
+        F2 behind): over the horizon ``g1 + g2`` apart, and at its end the follower of the two matches the
+        leader's speed with that room left, braking at the TCAV's ``brake`` rate (``a_max^L``: its hard brake
+        stays in reserve) behind PHDV2, at ``limits.d_max`` (FHDV2's safety layer) ahead of FHDV2."""
+        g1 = required_gap_m(self.safety.l1_m, self.mpc.radius, self.mpc.margin)
+        g2 = required_gap_m(self.safety.l2_m, self.mpc.radius, self.mpc.margin)
+        fx, fv = self._far_motion(idx, far)
+        side = 1.0 if far == P2 else -1.0
+        gap = side * (fx - plans.x) - (g1 + g2)
+        closing = np.maximum(side * (plans.v[:, -1] - fv[:, -1]), 0.0)
+        braking = abs(self.accels["brake"]) if far == P2 else abs(self.limits[0])
+        terminal = gap[:, -1] - closing * closing / (2.0 * braking)
+        out: FloatArray = np.minimum(gap.min(axis=1), terminal)
+        return out
 
     def _far(self, idx: IntArray, near: dict[int, Solutions]) -> dict[int, Solutions]:
         out = {}
@@ -549,9 +587,10 @@ class _Batch:
         candidates = np.flatnonzero(~short.any(axis=1) & plan.window_ok)
         feasible = np.zeros(len(idx), dtype=bool)
         near0: dict[int, Solutions] = {}
+        room = np.minimum(self._room_ahead(idx, plan), self._room(idx, plan, F2))  # and FHDV1's, behind
         if candidates.size:
             _, near0 = self._near(idx[candidates], take(plan, candidates), 0, 0, False)
-            feasible[candidates] = (near0[F1].level == 0) & (near0[P1].level == 0)
+            feasible[candidates] = (near0[F1].level == 0) & (near0[P1].level == 0) & (room[candidates] >= 0.0)
         out: list[Part] = []
         go = np.flatnonzero(feasible)
         if go.size:
@@ -573,7 +612,8 @@ class _Batch:
                     return f"gaps below l1/l2 now ({', '.join(r for k, r in enumerate(_GAP_ROLES) if short[m, k])})"
                 if plan.window_ok[m]:
                     c = int(np.searchsorted(candidates, m))
-                    return f"near QP infeasible ({', '.join(ROLES[r] for r in (F1, P1) if near0[r].level[c] != 0)})"
+                    bad = [ROLES[r] for r in (F1, P1) if near0[r].level[c] != 0]
+                    return f"near QP infeasible ({', '.join(bad)})" if bad else "no room for a near CHDV by a far one"
                 return "window empty"
 
             out.append(self._wait(idx[stay], take(plan, stay), why))
@@ -629,7 +669,8 @@ class _Batch:
         aborting = self.phase[idx] == ABORTING
         plans = self._replan(idx, aborting)
         _, near = self._near(idx, plans, 0, 1, False)
-        failed = np.flatnonzero((near[F1].level < 0) | (near[P1].level < 0))
+        room = self._room_ahead(idx, plans)
+        failed = np.flatnonzero((near[F1].level < 0) | (near[P1].level < 0) | (room < 0.0))
         if failed.size:
             choice = self._fallback(
                 idx[failed], take(plans, failed), aborting[failed], {r: near[r].take(failed) for r in (F1, P1)}
@@ -684,7 +725,7 @@ class _Batch:
             {ROLES[r]: s for r, s in near2.items()},
             np.full(k, "nominal", dtype=object),
             np.zeros(k, dtype=bool),
-            score(self.mpc, problems, list(near2.values())),
+            np.minimum(score(self.mpc, problems, list(near2.values())), self._room_ahead(runs, nominal)),
             aborting.copy(),
         )
         span = np.maximum(np.abs(self.y_target[runs] - self.y_origin[runs]), 1e-9)
@@ -702,13 +743,15 @@ class _Batch:
 
         def evaluate(sub: IntArray, plans: Plans) -> tuple[dict[str, Solutions], NDArray[np.bool_], FloatArray]:
             problems, sols = self._near(sub, plans, 0, 1, False)
-            ok = (sols[F1].level >= 0) & (sols[P1].level >= 0)
+            room = self._room_ahead(sub, plans)
+            ok = (sols[F1].level >= 0) & (sols[P1].level >= 0) & (room >= 0.0)
             bad = np.flatnonzero(~ok)
             if bad.size:
                 _, relaxed = self._near(sub[bad], take(plans, bad), 2, 2, True)
                 for r in (F1, P1):
                     sols[r].put(bad, relaxed[r])
-            return {ROLES[r]: s for r, s in sols.items()}, ok, score(self.mpc, problems, list(sols.values()))
+            clearance = np.minimum(score(self.mpc, problems, list(sols.values())), room)
+            return {ROLES[r]: s for r, s in sols.items()}, ok, clearance
 
         return choose(start, allowed, plan_option, runs, evaluate)
 

@@ -73,6 +73,10 @@ def required_gap_m(gap_m: float, radius_m: float, margin_m: float) -> float:
     return max(gap_m, 2.0 * radius_m + margin_m)
 
 
+#: [m] How far from its lane's centre a TCAV has to be to count as having left it (``Problems.tcav_in_lane``).
+LEFT_CENTRE_TOL_M = 0.01
+
+
 class Rows(enum.StrEnum):
     """The constraint families of a CHDV's QP, in the order of ``G``'s blocks."""
 
@@ -143,6 +147,10 @@ class Problems:
     u_prev: FloatArray | None  # the input applied last step [m/s^2], with the jerk term; else None
     q_u: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))  # (k, Nc)
     h: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))  # (k, rows of G)
+    # (k,) near CHDVs: whether the TCAV, at the first predicted step, has left its lane's centre toward this
+    # lane (changing or aborting: its POSITION rows are then a vehicle beside or in the lane, not only the gap
+    # it will need, as while it waits); None: nowhere (far CHDVs)
+    tcav_in_lane: BoolArray | None = None
 
     @property
     def rows(self) -> tuple[Rows, ...]:
@@ -152,8 +160,10 @@ class Problems:
         """The problems of the runs at positions ``rows``."""
         bounds = {family: b[rows] for family, b in self.bounds.items()}
         u_prev = None if self.u_prev is None else self.u_prev[rows]
+        in_lane = None if self.tcav_in_lane is None else self.tcav_in_lane[rows]
         return Problems(self.role, self.side, self.runs[rows], self.profile[rows], self.x0[rows], bounds,
-                        self.x_track[rows], self.v_track[rows], u_prev, self.q_u[rows], self.h[rows])  # fmt: skip
+                        self.x_track[rows], self.v_track[rows], u_prev, self.q_u[rows], self.h[rows],
+                        in_lane)  # fmt: skip
 
 
 def has_driver_rows(profile: CooperationProfile) -> bool:
@@ -197,6 +207,8 @@ class ChdvMpc:
         self.W0 = self.Wx @ self.MxX + self.Wv @ self.MxV
         self.gap_slack_weight = c.gap_slack_weight
         self.radius, self.margin = scenario.vehicle.buffer_radius_m, c.circle_margin_m
+        # a TCAV closer than this to a near CHDV's lane centre has left its own lane's centre toward it
+        self.in_lane_dy = scenario.road.lane_width_m - LEFT_CENTRE_TOL_M
         self.l1, self.l2 = scenario.safety.l1_m, scenario.safety.l2_m
         self.extra = c.tracking_extra_gap_m
         self.d_max, self.a_max = scenario.limits.d_max_mps2, scenario.limits.a_max_mps2
@@ -376,7 +388,9 @@ class ChdvMpc:
             Rows.SECONDARY: self.secondary_collision_rows(side, *far),
         }
         bounds = self._with_driver(bounds, envelope)
-        return self.vectors(Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev)))
+        pb = Problems(role, side, runs, profile, x0, bounds, xr, vr, self._u_prev(u_prev))
+        pb.tcav_in_lane = np.abs(ty[:, 0] - lane_y) < self.in_lane_dy
+        return self.vectors(pb)
 
     def secondary_collision_rows(
         self,

@@ -288,21 +288,29 @@ def test_without_fallback_an_unsolved_row_is_level_minus_1() -> None:
 
 
 def test_fallback_picks_the_candidate_with_the_largest_clearance() -> None:
-    """Hand-made rows (TCAV cruising at 30 m/s in the CHDVs' lane, from x = 0), one batch:
+    """Hand-made rows (TCAV cruising at 30 m/s from x = 0 in its own lane, waiting), one batch:
 
     0. FHDV1 3 m behind at 35 m/s, nothing behind it: brake;
     1. the same, and FHDV2 10.5 m behind it 3 m/s faster (l2 = 10 m): braking and holding would take
-       FHDV1 within l2 of a fully braking FHDV2, a collision course that outranks the TCAV's gap:
-       accelerate;
+       FHDV1 within l2 of a fully braking FHDV2, a collision course that outranks the gap the TCAV will
+       need: accelerate;
     2. the same, FHDV2 1 m/s faster: only braking would; of what is left, holding keeps the TCAV's gap best.
+
+    With the TCAV already in the CHDVs' lane, its gap is a vehicle there too: the worst of the two
+    clearances comes first, and FHDV1 does not escape FHDV2 into the TCAV (it brakes in all three).
     """
     tcav = tcav_prediction(a=0.0, lateral=False, k=3)
-    tcav = (tcav[0], tcav[1], np.full_like(tcav[2], LANE_Y))
+    waiting = (tcav[0], tcav[1], np.full_like(tcav[2], LANE_Y - SC.road.lane_width_m))
     x0 = np.array([[-3.0, 35.0]] * 3)
     far0 = np.array([[-3.0 - FAR, 35.0], [-13.5, 38.0], [-13.5, 36.0]])
-    pb = near("FHDV1", x0, tcav, far0=far0)
+    pb = near("FHDV1", x0, waiting, far0=far0)
+    assert pb.tcav_in_lane is not None and not pb.tcav_in_lane.any()
     u = fallback_inputs(MPC, pb, np.arange(3))
     np.testing.assert_array_equal(u, [SC.limits.d_max_mps2, SC.limits.a_max_mps2, 0.0])
+    tcav = (tcav[0], tcav[1], np.full_like(tcav[2], LANE_Y))
+    in_lane = near("FHDV1", x0, tcav, far0=far0)
+    assert in_lane.tcav_in_lane is not None and in_lane.tcav_in_lane.all()
+    np.testing.assert_array_equal(fallback_inputs(MPC, in_lane, np.arange(3)), [SC.limits.d_max_mps2] * 3)
     # alone, row by row, the same
     for r in range(3):
         np.testing.assert_array_equal(fallback_inputs(MPC, pb, np.array([r])), u[r : r + 1])
