@@ -123,6 +123,9 @@ def test_reproduce_with_a_preset_says_which_readings_it_ran(tmp_path: Path) -> N
         and "| `far_rows` |" in text
         and "| cooperation | planned |" in text
     )
+    # the calibration was made for the shipped readings: under others, no row claims to be fitted
+    assert "0% *calibrated*" not in text and "50/50 *reading chosen by fit*" not in text
+    assert "this run answers `headway`, `inactive_range`, `fifty_percent` otherwise" in text
 
 
 @pytest.mark.usefixtures("tiny_grid")

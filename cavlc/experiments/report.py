@@ -17,7 +17,7 @@ from typing import Any
 from cavlc.core.config import Scenario
 from cavlc.experiments.calibration import CALIBRATED
 from cavlc.experiments.plan import SweepPlan, plan_sweep, with_reduced_grid
-from cavlc.experiments.readings import DEFAULT_PRESET
+from cavlc.experiments.readings import DEFAULT_PRESET, reading
 from cavlc.experiments.results import read_results, sweep_hash
 from cavlc.experiments.stats import (
     TIME_LIMIT_S,
@@ -450,6 +450,13 @@ def _readings_lines(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _shipped_readings(doc: dict[str, Any]) -> dict[str, bool]:
+    """For the readings the calibration fixed, whether this run answers them as the shipped sweeps do."""
+    chosen = doc.get("readings") or {}
+    return {name: chosen.get(name, reading(name).choices[0].name) == reading(name).choices[0].name
+            for name in ("headway", "inactive_range", "fifty_percent")}  # fmt: skip
+
+
 def _cmp(ours: float | None, ci: Sequence[float], paper: float | None) -> str:
     o = "n/a" if ours is None else f"{ours:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
     p = "—" if paper is None else f"{paper:.2f}"
@@ -460,12 +467,20 @@ def _cmp(ours: float | None, ci: Sequence[float], paper: float | None) -> str:
 def reproduction_report(
     doc: dict[str, Any], sweeps: Sequence[tuple[str, SweepSummary]], *, quick_run: bool, wall_time_s: float
 ) -> str:
+    shipped = _shipped_readings(doc)
     lines = [
         "# Reproduction of Du et al. (TRB 2021): our numbers beside the paper's",
         "",
         "**Calibrated and predicted.** Two free parameters of the model, which the paper does not give, were",
         "calibrated (`cavlc calibrate`, `docs/model.md` section 7) toward two of its numbers, inside plausible",
-        "bands, and one reading was chosen by fit; every other number below is a prediction of the model:",
+        "bands, and one reading was chosen by fit; every other number below is a prediction of the model"
+        + (
+            ":"
+            if all(shipped.values())
+            else " (this run answers "
+            + ", ".join(f"`{name}`" for name, same in shipped.items() if not same)
+            + " otherwise than the shipped sweeps: its rows are not marked as fitted):"
+        ),
         "",
         *(
             f"- `{c['parameter']}` = {c['value']} {c['unit']}".rstrip()
@@ -503,8 +518,9 @@ def reproduction_report(
     }
     for key, label in labels.items():
         for name, paper in PAPER[key].items():
-            mark = " *calibrated*" if key == "feasibility" and name in ("0%", "100%") else ""
-            if key == "bilane_share_over_10s" and name in ("50/50", "50/100"):
+            fitted = shipped["headway"] and shipped["inactive_range"]
+            mark = " *calibrated*" if fitted and key == "feasibility" and name in ("0%", "100%") else ""
+            if shipped["fifty_percent"] and key == "bilane_share_over_10s" and name in ("50/50", "50/100"):
                 mark = " *reading chosen by fit*"
             lines.append(f"| {label.format(name)}{mark} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
     lines += [
