@@ -184,6 +184,11 @@ THEN = {"inactive_range": "1.156 (first calibration)", "tcav_accel": "eq. 3 cap"
 FOUND = [
     ("fig7", "c0-2.v0.s07", {**THEN, "inactive_compliance": "0.5"}),
     ("fig9", "c3-3.v0.s06", THEN),
+    # a TCAV slower than the traffic it merges into (the sensitivity study's 1 m/s^2): an active FHDV1 5.5 m/s
+    # faster, 9 m behind, kept l1 over the near QP's 1 s but not after (gap_l1 4.93 m); a bi-lane 0/0 whose
+    # near CHDVs ran out of room the same way (buffer contact down to 3.72 m; docs/model.md 3.21)
+    ("fig7", "c1-2.v1.s01", {"tcav_accel": "1 m/s^2"}),
+    ("fig9", "c2-3.v0.s03", {"tcav_accel": "1 m/s^2"}),
 ]
 
 

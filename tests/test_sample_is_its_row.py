@@ -27,7 +27,7 @@ CASES = [
     ("fig7_feasibility.yaml", "c0-1.v0.s15", True),
     ("fig7_feasibility.yaml", "c3-1.v2.s12", False),
     ("fig9_bilane.yaml", "c0-1.v0.s22", True),
-    ("fig9_bilane.yaml", "c6-3.v0.s23", False),
+    ("fig9_bilane.yaml", "c6-3.v2.s00", False),
     ("fig10_location.yaml", "c0-0.v0.s02", True),
     ("fig10_location.yaml", "c4-6.v0.s01", False),
 ]

@@ -482,6 +482,26 @@ class _Batch:
         to_target = plans.has_path & (np.abs(plans.y_end - self.y_target[idx]) < 1e-9)
         return np.where(to_target, self._room(idx, plans, P2), np.inf)
 
+    def _near_room(self, idx: IntArray, plans: Plans, near: dict[int, Solutions]) -> FloatArray:
+        """Per run, the margin [m] (>= 0: room) the near CHDVs' predicted ends leave the TCAV's (3.21): at
+        the horizon's end FHDV1, ``g1`` behind the TCAV, can still match its speed braking at
+        ``limits.d_max`` (his safety layer's and the ladder's limit), and the TCAV, ``g1`` behind PHDV1,
+        can match PHDV1's at its ``brake`` rate. The near QPs keep ``g1`` only over their 1 s: a FHDV1
+        still closing fast at its end runs out of room a few steps later. ``inf`` where a near CHDV has no
+        solution (its failure is counted already) or the plan does not go to the target lane."""
+        g1 = required_gap_m(self.safety.l1_m, self.mpc.radius, self.mpc.margin)
+        tx, tv = plans.x[:, -1], plans.v[:, -1]
+        fx, fv, px, pv = near[F1].x[:, -1], near[F1].v[:, -1], near[P1].x[:, -1], near[P1].v[:, -1]
+        behind = np.maximum(fv - tv, 0.0)
+        ahead = np.maximum(tv - pv, 0.0)
+        room = np.minimum(
+            tx - fx - g1 - behind * behind / (2.0 * abs(self.limits[0])),
+            px - tx - g1 - ahead * ahead / (2.0 * abs(self.accels["brake"])),
+        )
+        to_target = plans.has_path & (np.abs(plans.y_end - self.y_target[idx]) < 1e-9)
+        out: FloatArray = np.where(to_target & ~np.isnan(room), room, np.inf)
+        return out
+
     def _room(self, idx: IntArray, plans: Plans, far: int) -> FloatArray:
         """The margin [m] the TCAV's plan leaves the near CHDV between it and the far CHDV ``far`` (P2 ahead,
         F2 behind): over the horizon ``g1 + g2`` apart, and at its end the follower of the two matches the
@@ -590,7 +610,9 @@ class _Batch:
         room = np.minimum(self._room_ahead(idx, plan), self._room(idx, plan, F2))  # and FHDV1's, behind
         if candidates.size:
             _, near0 = self._near(idx[candidates], take(plan, candidates), 0, 0, False)
-            feasible[candidates] = (near0[F1].level == 0) & (near0[P1].level == 0) & (room[candidates] >= 0.0)
+            near_room = self._near_room(idx[candidates], take(plan, candidates), near0)
+            solved = (near0[F1].level == 0) & (near0[P1].level == 0)
+            feasible[candidates] = solved & (room[candidates] >= 0.0) & (near_room >= 0.0)
         out: list[Part] = []
         go = np.flatnonzero(feasible)
         if go.size:
@@ -669,7 +691,7 @@ class _Batch:
         aborting = self.phase[idx] == ABORTING
         plans = self._replan(idx, aborting)
         _, near = self._near(idx, plans, 0, 1, False)
-        room = self._room_ahead(idx, plans)
+        room = np.minimum(self._room_ahead(idx, plans), self._near_room(idx, plans, near))
         failed = np.flatnonzero((near[F1].level < 0) | (near[P1].level < 0) | (room < 0.0))
         if failed.size:
             choice = self._fallback(
@@ -725,7 +747,10 @@ class _Batch:
             {ROLES[r]: s for r, s in near2.items()},
             np.full(k, "nominal", dtype=object),
             np.zeros(k, dtype=bool),
-            np.minimum(score(self.mpc, problems, list(near2.values())), self._room_ahead(runs, nominal)),
+            np.minimum(
+                score(self.mpc, problems, list(near2.values())),
+                np.minimum(self._room_ahead(runs, nominal), self._near_room(runs, nominal, near2)),
+            ),
             aborting.copy(),
         )
         span = np.maximum(np.abs(self.y_target[runs] - self.y_origin[runs]), 1e-9)
@@ -743,7 +768,7 @@ class _Batch:
 
         def evaluate(sub: IntArray, plans: Plans) -> tuple[dict[str, Solutions], NDArray[np.bool_], FloatArray]:
             problems, sols = self._near(sub, plans, 0, 1, False)
-            room = self._room_ahead(sub, plans)
+            room = np.minimum(self._room_ahead(sub, plans), self._near_room(sub, plans, sols))
             ok = (sols[F1].level >= 0) & (sols[P1].level >= 0) & (room >= 0.0)
             bad = np.flatnonzero(~ok)
             if bad.size:

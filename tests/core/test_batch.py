@@ -43,8 +43,8 @@ def mixed() -> list[Scenario]:
         tight_gap("active"),
         tight_gap("inactive"),
         load_scenario(SCENARIOS / "bilane.yaml"),
-        squeeze(-9.0, 13.0),  # TCAV fallbacks, then it aborts back to its lane
-        squeeze(-9.0, 13.0, abort=False),  # TCAV fallbacks, braking instead
+        squeeze(-14.0, 16.0),  # TCAV fallbacks, then it aborts back to its lane
+        squeeze(-14.0, 16.0, abort=False),  # TCAV fallbacks, braking instead
         scenario(3, ["inactive", "active", "inactive", "active"], seed=4),
         *sweep_samples("fig7_feasibility.yaml", 197),
         *sweep_samples("fig9_bilane.yaml", 661),
@@ -88,7 +88,7 @@ def test_a_run_does_not_depend_on_its_batch() -> None:
 
 def test_fallback_and_abort_run_in_a_batch_beside_runs_that_need_neither() -> None:
     """The squeezed run falls back and aborts inside the batch, as it does alone; the others are untouched."""
-    runs = [tight_gap("active"), squeeze(-9.0, 13.0), load_scenario(SCENARIOS / "bilane.yaml"), squeeze(-12.0, 13.0)]
+    runs = [tight_gap("active"), squeeze(-14.0, 16.0), load_scenario(SCENARIOS / "bilane.yaml"), squeeze(-13.0, 16.0)]
     got = run_batch(runs)
     for sc, g in zip(runs, got, strict=True):
         identical(g, run_scenario(sc))
@@ -174,7 +174,7 @@ def test_width_must_be_positive() -> None:
 
 def test_finished_runs_free_their_solvers() -> None:
     backend = NativePiqp()
-    results = run_batch([tight_gap("active"), tight_gap("inactive"), squeeze(-9.0, 13.0)], backend=backend)
+    results = run_batch([tight_gap("active"), tight_gap("inactive"), squeeze(-14.0, 16.0)], backend=backend)
     assert results[2].outcomes[0].status == "aborted"
     assert backend.held() == 0
     assert backend.stats.setups >= 4  # near and far structures were set up
@@ -196,7 +196,7 @@ def test_every_controller_setting_runs_batched(name: str) -> None:
         for s, coop in ((1, "active"), (2, "inactive"), (3, ["active", "inactive", "inactive", "active"]))
     ]
     runs.append(replace(tight_gap("inactive"), controller=CONTROLLERS[name]))
-    runs.append(replace(squeeze(-9.0, 13.0), controller=replace(CONTROLLERS[name], abort_on_infeasible=True)))
+    runs.append(replace(squeeze(-14.0, 16.0), controller=replace(CONTROLLERS[name], abort_on_infeasible=True)))
     for sc, got in zip(runs, run_batch(runs), strict=True):
         identical(got, run_scenario(sc))
 

@@ -224,7 +224,7 @@ def squeeze(f_pos: float, p_pos: float, abort: bool = True) -> Scenario:
 
 
 def test_squeezed_tcav_aborts_back_to_its_lane_centre() -> None:
-    sc = squeeze(-9.0, 13.0)
+    sc = squeeze(-14.0, 16.0)
     res, cols, report = run_checked(sc)
     assert report.ok, report.summary()
     out = res.outcomes[0]
@@ -238,7 +238,7 @@ def test_squeezed_tcav_aborts_back_to_its_lane_centre() -> None:
 
 
 def test_squeeze_without_abort_brakes_instead() -> None:
-    res, cols, report = run_checked(squeeze(-9.0, 13.0, abort=False))
+    res, cols, report = run_checked(squeeze(-14.0, 16.0, abort=False))
     assert res.outcomes[0].status in ("completed", "failed")
     statuses = set(cols["status"][cols["role"] == "TCAV"])
     assert not any("abort" in s for s in statuses)
