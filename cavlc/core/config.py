@@ -189,9 +189,12 @@ def profile_defaults(name: str, limits: Limits | None = None, p_slack: float = 1
 class Drivers:
     """The human drivers' own car-following, the Intelligent Driver Model (Treiber, Hennecke and
     Helbing 2000) with its published parameters: what a CHDV's driver does where he does not follow
-    the advice (``CooperationProfile.compliance`` < 1). His desired speed is his initial speed."""
+    the advice (``CooperationProfile.compliance`` < 1). His desired time gap is the traffic's (the
+    published 1.5 s would have every driver of 0.5 s traffic brake hard from the first step), and his
+    desired speed the one at which the IDM holds his initial gap, so that his initial state is an
+    equilibrium (at most ``1.5`` times his initial speed, :data:`cavlc.core.drivers.MAX_DESIRED_RATIO`)."""
 
-    time_gap_s: float = 1.5  # T [s]
+    time_gap_s: float | None = None  # T [s]; None: the traffic's headway time gap
     accel_mps2: float = 1.0  # a [m/s^2]
     decel_mps2: float = 2.0  # b, comfortable deceleration [m/s^2]
     jam_distance_m: float = 2.0  # s0, bumper to bumper [m]

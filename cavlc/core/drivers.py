@@ -10,8 +10,9 @@ change in speed". Per step, for each CHDV, from the advised input
 1. **compliance** :math:`c` (``profile.compliance``): the driver applies
    :math:`u = u_o + c\,(u_a - u_o)`, where :math:`u_o` is his own
    car-following input toward the vehicle ahead in his lane, the Intelligent
-   Driver Model (:func:`idm_acceleration`) with his initial speed as his
-   desired speed; :math:`c = 1` applies the advice as it is;
+   Driver Model (:func:`idm_acceleration`) at the traffic's time gap, with the
+   desired speed that makes his initial state an equilibrium
+   (:func:`equilibrium_speed`); :math:`c = 1` applies the advice as it is;
 2. **comfort**: no more than ``comfort_accel`` in magnitude, and no more than
    ``comfort_jerk`` times the step away from his last input, except when the
    advice is an emergency (the relaxation ladder's fallback input, level 3:
@@ -72,7 +73,33 @@ def is_human(p: CooperationProfile) -> bool:
     return p.compliance != 1.0 or p.keeps_safe or p.execution_noise_mps2 > 0.0 or comfort
 
 
-def idm_acceleration(v: FloatArray, v0: FloatArray, gap: FloatArray, closing: FloatArray, p: Drivers) -> FloatArray:
+#: The largest desired speed an equilibrium start gives a driver, over his initial speed.
+MAX_DESIRED_RATIO = 1.5
+
+
+def desired_gap(v: FloatArray, closing: FloatArray, p: Drivers, time_gap_s: FloatArray) -> FloatArray:
+    """The IDM's desired bumper gap :math:`s^*` [m] (:func:`idm_acceleration`)."""
+    out: FloatArray = p.jam_distance_m + np.maximum(
+        0.0, v * time_gap_s + v * closing / (2.0 * np.sqrt(p.accel_mps2 * p.decel_mps2))
+    )
+    return out
+
+
+def equilibrium_speed(v: FloatArray, gap: FloatArray, p: Drivers, time_gap_s: FloatArray) -> FloatArray:
+    r"""The desired speed :math:`v_0` [m/s] at which the IDM holds speed ``v`` at bumper gap ``gap`` (no
+    closing): :math:`v_0 = v\,(1 - (s^*/s)^2)^{-1/\delta}`; where no such speed is within
+    :data:`MAX_DESIRED_RATIO` times ``v`` (the gap at or under :math:`s^*`), that bound; ``v`` with no
+    vehicle ahead."""
+    ratio = np.where(np.isfinite(gap), (desired_gap(v, 0.0 * v, p, time_gap_s) / np.maximum(gap, 1e-3)) ** 2, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v0 = v / np.power(np.maximum(1.0 - ratio, 1e-12), 1.0 / p.exponent)
+    out: FloatArray = np.minimum(np.where(ratio < 1.0, v0, np.inf), MAX_DESIRED_RATIO * v)
+    return out
+
+
+def idm_acceleration(
+    v: FloatArray, v0: FloatArray, gap: FloatArray, closing: FloatArray, p: Drivers, time_gap_s: FloatArray
+) -> FloatArray:
     r"""The Intelligent Driver Model (Treiber, Hennecke, Helbing 2000), elementwise [m/s^2]:
 
     .. math::
@@ -80,14 +107,13 @@ def idm_acceleration(v: FloatArray, v0: FloatArray, gap: FloatArray, closing: Fl
         a\left[1 - (v / v_0)^\delta - (s^* / s)^2\right],\quad
         s^* = s_0 + v T + \frac{v\,\Delta v}{2\sqrt{a b}}
 
-    with ``gap`` the bumper gap :math:`s` (``inf``: no vehicle ahead) and
-    ``closing`` :math:`\Delta v`, how much faster the vehicle is than the one ahead.
+    with ``gap`` the bumper gap :math:`s` (``inf``: no vehicle ahead),
+    ``closing`` :math:`\Delta v`, how much faster the vehicle is than the one ahead, and
+    ``time_gap_s`` :math:`T` (per run: the traffic's, unless ``drivers.time_gap`` says otherwise).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         free = 1.0 - np.power(np.maximum(v, 0.0) / np.maximum(v0, 1e-3), p.exponent)
-        wanted = p.jam_distance_m + np.maximum(
-            0.0, v * p.time_gap_s + v * closing / (2.0 * np.sqrt(p.accel_mps2 * p.decel_mps2))
-        )
+        wanted = desired_gap(v, closing, p, time_gap_s)
         interaction = np.where(np.isfinite(gap), (wanted / np.maximum(gap, 1e-3)) ** 2, 0.0)
     out: FloatArray = p.accel_mps2 * (free - interaction)
     return out

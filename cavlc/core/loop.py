@@ -60,6 +60,7 @@ from cavlc.core.drivers import (
     DriverTable,
     Prediction,
     advice_for,
+    equilibrium_speed,
     idm_acceleration,
     is_human,
     needed_braking,
@@ -231,7 +232,12 @@ class _Batch:
         self.p_jerk = np.full((B, 4), np.inf)  # their drivers' comfort jerk [m/s^3] (inf: none), the MPC's too
         self.drivers = DriverTable.empty(B)  # the humans who drive the CHDVs (cavlc.core.drivers)
         self.human = np.zeros((B, 4), dtype=bool)  # a driver who does more than apply the advice
-        self.c_v0 = np.zeros((B, 4))  # each CHDV's initial speed: its driver's desired speed [m/s]
+        self.c_v0 = np.zeros((B, 4))  # each CHDV's driver's desired speed (an equilibrium at the start) [m/s]
+        # the drivers' IDM time gap per run [s]: drivers.time_gap, else the traffic's headway's
+        self.idm_T = np.array(
+            [sc.drivers.time_gap_s if sc.drivers.time_gap_s is not None else sc.traffic.headway.time_gap_s
+             for sc in scenarios]
+        )  # fmt: skip
         self.idm, self.width, self.buffer = sc.drivers, sc.vehicle.width_m, 2.0 * self.mpc.radius + self.mpc.margin
         self.length = sc.vehicle.length_m
         self.limits = (lim.d_max_mps2, lim.a_max_mps2)
@@ -300,7 +306,7 @@ class _Batch:
             jerk = c.profile.comfort_jerk_mps3
             self.p_jerk[i, r] = np.inf if jerk is None else jerk
             self.drivers.set(i, r, c.profile)
-            self.human[i, r], self.c_v0[i, r] = is_human(c.profile), c.v_mps
+            self.human[i, r] = is_human(c.profile)
             if c.profile not in self.profiles:
                 self.profiles.append(c.profile)
             self.p_code[i, r] = self.profiles.index(c.profile)
@@ -308,6 +314,9 @@ class _Batch:
         self.c_lane[i] = lc.target_lane
         self.y_target[i] = self.road.lane_center_y_m(lc.target_lane)
         self.y_origin[i] = self.road.lane_center_y_m(self.origin[i])
+        run = np.array([i])  # each driver's desired speed makes his start an equilibrium of his IDM
+        centre, _ = self._leaders(run)
+        self.c_v0[i] = equilibrium_speed(self.cv[i], centre[0] - self.length, self.idm, self.idm_T[run])
         self.phase[i], self.wait_steps[i], self.abort_end[i] = WAITING, 0, math.nan
         self.min_dist[i] = math.inf
         self.qp_solved[i] = self.qp_failed[i] = self.relaxations[i] = self.fallbacks[i] = 0
@@ -412,7 +421,10 @@ class _Batch:
             return None
         centre, v_lead = self._leaders(idx)
         cv = self.cv[idx]
-        own = idm_acceleration(cv, self.c_v0[idx], centre - self.length, cv - v_lead, self.idm) if partial else cv * 0
+        own = cv * 0
+        if partial:
+            gap = centre - self.length
+            own = idm_acceleration(cv, self.c_v0[idx], gap, cv - v_lead, self.idm, self.idm_T[idx, None])
         cap, cap_s = np.full_like(cv, np.inf), np.zeros_like(cv)
         if safe:
             closing = cv - v_lead

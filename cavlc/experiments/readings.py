@@ -172,7 +172,7 @@ READINGS: tuple[Reading, ...] = (
             Choice("0 (none)", _all("cooperation.inactive.compliance", 0.0)),
         ),
         "his partial compliance is his narrow range around cruising (inactive_range); a compliance below 1 "
-        "blends in the IDM, whose published 1.5 s time gap brakes hard in traffic at 0.5 s (docs/model.md 3.18)",
+        "blends in his own car-following, the IDM at the traffic's time gap (docs/model.md 3.18)",
     ),
     Reading(
         "keeps_safe",

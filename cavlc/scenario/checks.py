@@ -96,9 +96,10 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
     dr = s.drivers
     for key, value, unit in (("accel", dr.accel_mps2, "m/s^2"), ("decel", dr.decel_mps2, "m/s^2")):
         positive(("drivers", key), value, unit)
-    for key, value, unit in (("time_gap", dr.time_gap_s, "s"), ("jam_distance", dr.jam_distance_m, "m")):
-        if value < 0:
-            bad(("drivers", key), "a value >= 0", f"{value:g} {unit}")
+    for key, maybe, unit in (("time_gap", dr.time_gap_s, "s"), ("jam_distance", dr.jam_distance_m, "m")):
+        if maybe is not None and maybe < 0:
+            bad(("drivers", key), "a value >= 0, or null for the traffic's" if key == "time_gap" else "a value >= 0",
+                f"{maybe:g} {unit}")  # fmt: skip
     tr = s.traffic
     positive(("traffic", "speed_mean"), tr.speed_mean_mps, "m/s")
     if tr.speed_std_mps < 0:

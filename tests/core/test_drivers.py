@@ -12,7 +12,16 @@ from hypothesis import strategies as st
 
 from cavlc.core import dynamics
 from cavlc.core.config import CavStart, CooperationProfile, Drivers, Scenario, builtin_profiles
-from cavlc.core.drivers import DriverTable, apply, idm_acceleration, is_human, needed_braking, safety_cap
+from cavlc.core.drivers import (
+    MAX_DESIRED_RATIO,
+    DriverTable,
+    apply,
+    equilibrium_speed,
+    idm_acceleration,
+    is_human,
+    needed_braking,
+    safety_cap,
+)
 from cavlc.core.loop import run_batch, run_scenario
 from cavlc.core.records import RunResult
 from cavlc.core.safety import check_trace
@@ -80,14 +89,32 @@ def test_execution_noise_is_added_to_the_input() -> None:
     assert one(1.0, noise=2.0, execution_noise_mps2=0.1) == (pytest.approx(1.2), False, False)
 
 
+T = np.array([1.5])  # the IDM's published time gap [s]
+
+
 def test_idm_is_the_published_model() -> None:
     v = np.array([30.0, 20.0, 30.0])
     # free road at the desired speed: no acceleration; below it: the free-road term
-    got = idm_acceleration(v, np.array([30.0, 30.0, 30.0]), np.array([np.inf, np.inf, 40.0]), np.zeros(3), IDM)
+    got = idm_acceleration(v, np.array([30.0, 30.0, 30.0]), np.array([np.inf, np.inf, 40.0]), np.zeros(3), IDM, T)
     assert got[0] == 0.0 and got[1] == pytest.approx(IDM.accel_mps2 * (1 - (20 / 30) ** 4))
     # at the desired speed and the desired gap s* = s0 + v T: -a
-    s_star = IDM.jam_distance_m + 30.0 * IDM.time_gap_s
-    assert idm_acceleration(v[:1], v[:1], np.array([s_star]), np.zeros(1), IDM)[0] == pytest.approx(-IDM.accel_mps2)
+    s_star = IDM.jam_distance_m + 30.0 * T[0]
+    assert idm_acceleration(v[:1], v[:1], np.array([s_star]), np.zeros(1), IDM, T)[0] == pytest.approx(-IDM.accel_mps2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(v=st.floats(5.0, 40.0), t_gap=st.floats(0.3, 2.0), extra=st.floats(0.5, 60.0))
+def test_a_driver_starts_in_his_idm_equilibrium(v: float, t_gap: float, extra: float) -> None:
+    """At the desired speed equilibrium_speed gives (within its bound), the IDM holds speed at the initial gap."""
+    gap = IDM.jam_distance_m + v * t_gap + extra
+    vs, gaps, tg = np.array([v]), np.array([gap]), np.array([t_gap])
+    v0 = equilibrium_speed(vs, gaps, IDM, tg)
+    a = idm_acceleration(vs, v0, gaps, np.zeros(1), IDM, tg)[0]
+    if v0[0] < MAX_DESIRED_RATIO * v:
+        assert abs(a) < 1e-9
+    else:  # no equilibrium within the bound: the gap is too short for any sensible desired speed; he eases off
+        assert -IDM.accel_mps2 <= a < 0.0
+    assert equilibrium_speed(vs, np.array([np.inf]), IDM, tg)[0] == v  # nobody ahead: his own speed
 
 
 @settings(max_examples=60, deadline=None)
