@@ -55,9 +55,9 @@ PLAUSIBLE_TIME_GAP_S = (0.5, 2.0)
 #: ``INACTIVE_RANGE_MPS2``) and the one reading chosen by fit: ``cavlc calibrate`` on the shipped
 #: ``fig7_feasibility.yaml`` under the defaults (the plausible preset; 8 x 8 grid, waiting limit 4 s),
 #: 10 samples per cell (640 runs per evaluation), grid T in {0.5, 0.6, 0.8, 1.0, 1.2, 1.5} s x r in
-#: {0.1, 0.25, 0.5, 0.75, 1.0, 1.5} m/s^2. Neither target is bracketed inside the band (the command
-#: exits 1, "not calibrated"): F100 = 0.947..0.998, F0 >= 0.539. ``how`` says what each value is;
-#: ``achieved`` is the feasibility at the shipped value in that run.
+#: {0.1, 0.25, 0.5, 0.75, 1.0, 1.5} m/s^2, at commit bbddbe9. The command exits 1, "not calibrated":
+#: F100 = 0.938..0.997 brackets its target between the first two T, but F0 >= 0.522 does not. ``how``
+#: says what each value is; ``achieved`` is the feasibility at the shipped value in that run.
 CALIBRATED: tuple[dict[str, object], ...] = (
     {
         "parameter": "traffic.headway.time_gap",
@@ -65,10 +65,10 @@ CALIBRATED: tuple[dict[str, object], ...] = (
         "unit": "s",
         "target": "feasibility, 100% active",
         "paper": TARGET_100,
-        "achieved": 0.9469,
+        "achieved": 0.9375,
         "n": 640,
-        "how": "the plausible band's dense edge, the closest grid value to the target (not bracketed: "
-        "F100 rises from 0.947 at 0.5 s to 0.998 at 1.5 s)",
+        "how": "the plausible band's dense edge, the grid value closest to the target (F100 rises from "
+        "0.938 at 0.5 s, 0.953 at 0.6 s, to 0.997 at 1.5 s)",
     },
     {
         "parameter": "cooperation.inactive.a_max = -d_max (INACTIVE_RANGE_MPS2)",
@@ -76,9 +76,9 @@ CALIBRATED: tuple[dict[str, object], ...] = (
         "unit": "m/s^2",
         "target": "feasibility, 0% active",
         "paper": TARGET_0,
-        "achieved": 0.5813,
+        "achieved": 0.5688,
         "n": 640,
-        "how": "chosen, not fitted: the target is out of reach at T = 0.5 s (F0 falls with r to 0.539 at "
+        "how": "chosen, not fitted: the target is out of reach at T = 0.5 s (F0 falls with r to 0.522 at "
         "r = 0.1 m/s^2); 0.25 is kept as advice an inactive driver still takes (5% of the active range)",
     },
     {
