@@ -281,3 +281,30 @@ def test_reproduce_writes_the_paper_comparison(tmp_path: Path, monkeypatch: pyte
     # the defaults' drivers accept ISO 15622's 2.5 m/s^3 (what they apply past it is reported, not capped)
     assert {t["comfort_jerk_mps3"] for t in fig7["thresholds"].values()} == {2.5}
     assert "CHDV comfort per pattern" in text and "| fig9_bilane | 50/100 |" in text
+
+
+def test_the_sweep_files_report_outcomes_are_reported(tmp_path: Path) -> None:
+    """``report:`` chooses the outcome table of the sweep's report.md and summary.json: exactly the listed
+    outcomes, per variant, computed from results.parquet (checked here against the rows themselves)."""
+    import numpy as np
+
+    path = tmp_path / "asks.yaml"
+    path.write_text(TINY.replace("SAMPLES", "3") + "  report: [completed, waiting_time, max_abs_jerk]\n")
+    from cavlc.experiments.report import summarize_sweep
+
+    out = tmp_path / "out"
+    plan = plan_sweep(load_scenario(path))
+    run_sweep(plan, out, workers=1)
+    summarize_sweep(out, plan, figures=False)
+    doc = json.loads((out / "summary.json").read_text())
+    assert set(doc["report"]) == {"0%", "100%"}
+    rows = table(out).to_pylist()  # type: ignore[attr-defined]
+    for variant, shown in doc["report"].items():
+        assert list(shown) == ["completed", "waiting_time", "max_abs_jerk"]
+        mine = [r for r in rows if r["variant"] == variant]
+        assert shown["completed"] == f"{np.mean([r['completed'] for r in mine]):.3f}"
+        assert shown["waiting_time"] == f"{np.median([r['waiting_time_s'] for r in mine]):.2f}"
+        jerk = [r["max_abs_jerk_mps3"] for r in mine]
+        assert shown["max_abs_jerk"] == f"{np.median(jerk):.2f} / {np.percentile(jerk, 95):.2f}"
+    text = (out / "report.md").read_text()
+    assert "| variant | completed (share) | waiting_time (median) [s] | max_abs_jerk (median / p95) [m/s^3] |" in text

@@ -10,9 +10,11 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from cavlc.core.config import Scenario
 from cavlc.experiments.calibration import CALIBRATED
@@ -42,6 +44,7 @@ class SweepSummary:
     figures: list[Path]
     samples_with_violations: int = 0
     rows: int = 0
+    requested: dict[str, dict[str, str]] = field(default_factory=dict)  # variant -> outcome -> text
 
     def variant(self, name: str) -> VariantSummary:
         return next(v for v in self.variants if v.variant == name)
@@ -91,7 +94,8 @@ def summarize_sweep(
 
         values = [a.values for a in plan.sweep.axes]
         paths = sweep_figures(out, cells, variants, axes, values, max_time)
-    summary = SweepSummary(plan, cells, variants, errors, collisions, paths, violating, table.num_rows)
+    requested = requested_outcomes(cols, names, plan.sweep.report)
+    summary = SweepSummary(plan, cells, variants, errors, collisions, paths, violating, table.num_rows, requested)
     doc = {
         "sweep": plan.base.name,
         "sweep_hash": sweep_hash(plan.base),
@@ -105,12 +109,76 @@ def summarize_sweep(
         "time_limit_s": TIME_LIMIT_S,
         "failed_sample_time_s": max_time,
         "variants": {v.variant: v.as_dict() for v in variants},
+        "report": requested,
         "run": run_info or {},
     }
     (out / "summary.json").write_text(json.dumps(_json(doc), indent=2) + "\n")
     (out / "cells.json").write_text(json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
     (out / "report.md").write_text(sweep_report(summary))
     return summary
+
+
+#: Each outcome a sweep file's ``report:`` may list: (column of results.parquet, what is shown).
+_OUTCOME_COLUMNS: dict[str, tuple[str, str]] = {
+    "feasible_first_try": ("feasible_first_try", "share"),
+    "feasible_within_wait": ("feasible_within_wait", "share"),
+    "completed": ("completed", "share"),
+    "failed": ("failed", "share"),
+    "waiting_time": ("waiting_time_s", "median"),
+    "lane_change_duration": ("lc_duration_s", "median"),
+    "total_time": ("total_time_s", "median"),
+    "min_center_distance": ("min_center_distance_m", "min / median"),
+    "max_abs_jerk": ("max_abs_jerk_mps3", "median / p95"),
+    "solver_failures": ("solver_failures", "sum"),
+}
+
+
+def requested_outcomes(
+    cols: dict[str, list[Any]], variants: Sequence[str], outcomes: Sequence[str]
+) -> dict[str, dict[str, str]]:
+    """Per variant, each outcome the sweep file's ``report:`` lists, over the variant's samples (error rows
+    left out; durations and times over the samples that have one; numpy's percentiles)."""
+    out: dict[str, dict[str, str]] = {}
+    for v in variants:
+        rows = [i for i, name in enumerate(cols["variant"]) if name == v and cols["error"][i] is None]
+        shown: dict[str, str] = {}
+        for outcome in outcomes:
+            column, how = _OUTCOME_COLUMNS[outcome]
+            raw = [cols[column][i] for i in rows]
+            flat = [x for r in raw for x in (r if isinstance(r, list) else [r])]
+            vals = np.array([float(x) for x in flat if x is not None and not math.isnan(float(x))])
+            if how == "share":
+                shown[outcome] = f"{vals.mean():.3f}" if vals.size else "n/a"
+            elif not vals.size:
+                shown[outcome] = "n/a"
+            elif how == "median":
+                shown[outcome] = f"{np.median(vals):.2f}"
+            elif how == "min / median":
+                shown[outcome] = f"{vals.min():.2f} / {np.median(vals):.2f}"
+            elif how == "median / p95":
+                shown[outcome] = f"{np.median(vals):.2f} / {np.percentile(vals, 95):.2f}"
+            else:
+                shown[outcome] = f"{int(vals.sum())}"
+        out[v] = shown
+    return out
+
+
+def _requested_table(summary: SweepSummary) -> list[str]:
+    """The table of the sweep file's ``report:`` outcomes (empty if none were computed)."""
+    if not summary.requested:
+        return []
+    outcomes = list(next(iter(summary.requested.values())))
+    units = {"waiting_time": " [s]", "lane_change_duration": " [s]", "total_time": " [s]",
+             "min_center_distance": " [m]", "max_abs_jerk": " [m/s^3]"}  # fmt: skip
+    head = [f"{o} ({_OUTCOME_COLUMNS[o][1]}){units.get(o, '')}" for o in outcomes]
+    return [
+        "The outcomes the sweep file asks for (`report:`), per variant:",
+        "",
+        "| variant | " + " | ".join(head) + " |",
+        "| --- |" + " --- |" * len(head),
+        *(f"| {v} | " + " | ".join(row[o] for o in outcomes) + " |" for v, row in summary.requested.items()),
+        "",
+    ]
 
 
 def _pct(r: Rate) -> str:
@@ -149,6 +217,7 @@ def sweep_report(summary: SweepSummary, *, heading: str = "#", prefix: str = "")
         "",
         *_variant_table(summary),
         "",
+        *_requested_table(summary),
     ]
     for p in summary.figures:
         if p.suffix == ".png":
