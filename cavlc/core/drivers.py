@@ -165,6 +165,12 @@ class Prediction:
     cap: FloatArray
     cap_s: FloatArray
 
+    def take(self, rows: NDArray[np.int64]) -> Prediction:
+        """The prediction of the runs at positions ``rows``."""
+        return Prediction(
+            self.compliance[rows], self.own[rows], self.keeps_safe[rows], self.cap[rows], self.cap_s[rows]
+        )
+
     def role(self, r: int) -> Prediction:
         """The prediction of the CHDVs of role index ``r`` (columns of ``(k, 4)`` arrays)."""
         return Prediction(

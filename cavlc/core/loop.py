@@ -242,6 +242,8 @@ class _Batch:
         self.length = sc.vehicle.length_m
         self.limits = (lim.d_max_mps2, lim.a_max_mps2)
         self.rngs: list[np.random.Generator | None] = [None] * B  # each run's execution-noise stream
+        self._predicted: tuple[int, Prediction] | None = None  # (step, every run's driver prediction)
+        self.g2 = required_gap_m(sc.safety.l2_m, sc.vehicle.buffer_radius_m, sc.controller.circle_margin_m)
         # each far CHDV's predicted positions and speeds of the last step (NaN: none yet): its plan
         self.far_plan_x, self.far_plan_v = np.full((B, 4, self.Np), np.nan), np.full((B, 4, self.Np), np.nan)
         self.comfort_steps, self.safety_steps = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
@@ -414,11 +416,20 @@ class _Batch:
         """What the CHDVs' MPCs know of their drivers (:class:`cavlc.core.drivers.Prediction`), ``(k, 4)``,
         from the state now: each driver's own car-following input (IDM toward the vehicle ahead in his
         lane) and his safety layer's cap; ``None`` where every driver of these runs only applies the advice
-        (the first release's reading: nothing to predict)."""
+        (the first release's reading: nothing to predict). The state changes only when the step advances:
+        the whole batch's prediction is made once a step, and each caller takes its runs' rows."""
         t = self.drivers
-        partial, safe = (t.compliance[idx] != 1.0).any(), t.keeps_safe[idx].any()
-        if not (partial or safe):
+        if not ((t.compliance[idx] != 1.0).any() or t.keeps_safe[idx].any()):
             return None
+        if self._predicted is None or self._predicted[0] != self.step:
+            self._predicted = (self.step, self._predict_all())
+        return self._predicted[1].take(idx)
+
+    def _predict_all(self) -> Prediction:
+        """:meth:`_predict` for every run of the batch."""
+        t = self.drivers
+        idx = np.arange(len(self.scs))
+        partial, safe = bool((t.compliance != 1.0).any()), bool(t.keeps_safe.any())
         centre, v_lead = self._leaders(idx)
         cv = self.cv[idx]
         own = cv * 0
@@ -484,34 +495,33 @@ class _Batch:
         unknown = np.isnan(x[:, :1])
         return np.where(unknown, x0 + v0 * self.mpc.k_t[None, :], x), np.where(unknown, v0, v)
 
-    def _room_ahead(self, idx: IntArray, plans: Plans) -> FloatArray:
-        """Per run, the margin [m] (>= 0: room) the TCAV's plan leaves PHDV1 behind PHDV2 (not in the paper;
-        docs/model.md 3.21): over the horizon the TCAV stays ``g1 + g2`` behind where PHDV2 will be
-        (``g1 = max(l1, 2R + m)``, ``g2 = max(l2, 2R + m)``), and at its end it can still match PHDV2's
-        speed braking at ``limits.d_max`` with that room left. Without it the near QPs, which see 2 s ahead,
-        accept a plan that squeezes PHDV1 between the TCAV and a slower PHDV2 a few steps later. ``inf`` for
-        plans without a path to the target lane (waiting in the lane, aborting)."""
-        to_target = plans.has_path & (np.abs(plans.y_end - self.y_target[idx]) < 1e-9)
-        return np.where(to_target, self._room(idx, plans, P2), np.inf)
+    def _to_target(self, idx: IntArray, plans: Plans) -> BoolArray:
+        """Which plans have a path to the target lane (not waiting in the lane, not aborting)."""
+        out: BoolArray = plans.has_path & (np.abs(plans.y_end - self.y_target[idx]) < 1e-9)
+        return out
 
-    def _near_room(self, idx: IntArray, plans: Plans, near: dict[int, Solutions]) -> FloatArray:
-        """Per run, the margin [m] (>= 0: room) the near CHDVs' predicted ends leave the TCAV's (3.21): at
-        the horizon's end FHDV1, ``g1`` behind the TCAV, can still match its speed braking at
-        ``limits.d_max`` (his safety layer's and the ladder's limit), and the TCAV, ``g1`` behind PHDV1,
-        can match PHDV1's at its ``brake`` rate. The near QPs keep ``g1`` only over their 1 s: a FHDV1
-        still closing fast at its end runs out of room a few steps later. ``inf`` where a near CHDV has no
-        solution (its failure is counted already) or the plan does not go to the target lane."""
-        g1 = required_gap_m(self.safety.l1_m, self.mpc.radius, self.mpc.margin)
+    def _room_left(self, idx: IntArray, plans: Plans, near: dict[int, Solutions]) -> FloatArray:
+        """Per run, the margin [m] (>= 0: room) the TCAV's plan leaves the near CHDVs (not in the paper;
+        docs/model.md 3.21), the smaller of two; ``inf`` for plans without a path to the target lane:
+
+        - PHDV1 behind PHDV2 (:meth:`_room`): without it the near QPs, which see 1 s ahead, accept a plan
+          that squeezes PHDV1 between the TCAV and a slower PHDV2 a few steps later;
+        - at the near CHDVs' predicted ends: FHDV1, ``g1`` behind the TCAV, can still match its speed
+          braking at ``limits.d_max`` (his safety layer's and the ladder's limit), and the TCAV, ``g1``
+          behind PHDV1, can match PHDV1's at its ``brake`` rate; the near QPs keep ``g1`` only over their
+          1 s, and a FHDV1 still closing fast at its end runs out of room a few steps later. Where a near
+          CHDV has no solution (its failure is counted already) this part is ``inf``."""
+        g1 = self.params.end_gap_m
         tx, tv = plans.x[:, -1], plans.v[:, -1]
         fx, fv, px, pv = near[F1].x[:, -1], near[F1].v[:, -1], near[P1].x[:, -1], near[P1].v[:, -1]
         behind = np.maximum(fv - tv, 0.0)
         ahead = np.maximum(tv - pv, 0.0)
-        room = np.minimum(
+        ends = np.minimum(
             tx - fx - g1 - behind * behind / (2.0 * abs(self.limits[0])),
             px - tx - g1 - ahead * ahead / (2.0 * abs(self.accels["brake"])),
         )
-        to_target = plans.has_path & (np.abs(plans.y_end - self.y_target[idx]) < 1e-9)
-        out: FloatArray = np.where(to_target & ~np.isnan(room), room, np.inf)
+        room = np.minimum(self._room(idx, plans, P2), np.where(np.isnan(ends), np.inf, ends))
+        out: FloatArray = np.where(self._to_target(idx, plans), room, np.inf)
         return out
 
     def _room(self, idx: IntArray, plans: Plans, far: int) -> FloatArray:
@@ -519,8 +529,7 @@ class _Batch:
         F2 behind): over the horizon ``g1 + g2`` apart, and at its end the follower of the two matches the
         leader's speed with that room left, braking at the TCAV's ``brake`` rate (``a_max^L``: its hard brake
         stays in reserve) behind PHDV2, at ``limits.d_max`` (FHDV2's safety layer) ahead of FHDV2."""
-        g1 = required_gap_m(self.safety.l1_m, self.mpc.radius, self.mpc.margin)
-        g2 = required_gap_m(self.safety.l2_m, self.mpc.radius, self.mpc.margin)
+        g1, g2 = self.params.end_gap_m, self.g2
         fx, fv = self._far_motion(idx, far)
         side = 1.0 if far == P2 else -1.0
         gap = side * (fx - plans.x) - (g1 + g2)
@@ -619,12 +628,12 @@ class _Batch:
         candidates = np.flatnonzero(~short.any(axis=1) & plan.window_ok)
         feasible = np.zeros(len(idx), dtype=bool)
         near0: dict[int, Solutions] = {}
-        room = np.minimum(self._room_ahead(idx, plan), self._room(idx, plan, F2))  # and FHDV1's, behind
+        behind = self._room(idx, plan, F2)  # FHDV1 between FHDV2 and the TCAV
         if candidates.size:
-            _, near0 = self._near(idx[candidates], take(plan, candidates), 0, 0, False)
-            near_room = self._near_room(idx[candidates], take(plan, candidates), near0)
-            solved = (near0[F1].level == 0) & (near0[P1].level == 0)
-            feasible[candidates] = solved & (room[candidates] >= 0.0) & (near_room >= 0.0)
+            sub = take(plan, candidates)
+            _, near0 = self._near(idx[candidates], sub, 0, 0, False)
+            room = np.minimum(self._room_left(idx[candidates], sub, near0), behind[candidates])
+            feasible[candidates] = (near0[F1].level == 0) & (near0[P1].level == 0) & (room >= 0.0)
         out: list[Part] = []
         go = np.flatnonzero(feasible)
         if go.size:
@@ -703,7 +712,7 @@ class _Batch:
         aborting = self.phase[idx] == ABORTING
         plans = self._replan(idx, aborting)
         _, near = self._near(idx, plans, 0, 1, False)
-        room = np.minimum(self._room_ahead(idx, plans), self._near_room(idx, plans, near))
+        room = self._room_left(idx, plans, near)
         failed = np.flatnonzero((near[F1].level < 0) | (near[P1].level < 0) | (room < 0.0))
         if failed.size:
             choice = self._fallback(
@@ -759,10 +768,7 @@ class _Batch:
             {ROLES[r]: s for r, s in near2.items()},
             np.full(k, "nominal", dtype=object),
             np.zeros(k, dtype=bool),
-            np.minimum(
-                score(self.mpc, problems, list(near2.values())),
-                np.minimum(self._room_ahead(runs, nominal), self._near_room(runs, nominal, near2)),
-            ),
+            np.minimum(score(self.mpc, problems, list(near2.values())), self._room_left(runs, nominal, near2)),
             aborting.copy(),
         )
         span = np.maximum(np.abs(self.y_target[runs] - self.y_origin[runs]), 1e-9)
@@ -780,7 +786,7 @@ class _Batch:
 
         def evaluate(sub: IntArray, plans: Plans) -> tuple[dict[str, Solutions], NDArray[np.bool_], FloatArray]:
             problems, sols = self._near(sub, plans, 0, 1, False)
-            room = np.minimum(self._room_ahead(sub, plans), self._near_room(sub, plans, sols))
+            room = self._room_left(sub, plans, sols)
             ok = (sols[F1].level >= 0) & (sols[P1].level >= 0) & (room >= 0.0)
             bad = np.flatnonzero(~ok)
             if bad.size:
@@ -889,7 +895,7 @@ class _Batch:
         own = cap = None
         advised = planned
         if predicted is not None:
-            cap = predicted.cap if t.keeps_safe[idx].any() else None
+            cap = predicted.cap  # inf where a driver does not keep safe
             if (t.compliance[idx] != 1.0).any():
                 own = predicted.own
                 advised = np.where(emergency, planned, advice_for(planned, own, t.compliance[idx]))

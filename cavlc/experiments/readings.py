@@ -86,6 +86,11 @@ def _all(path: str, value: float | int | str | bool | None) -> tuple[tuple[str, 
     return ((path, value),)
 
 
+def _inactive_range(r: float) -> tuple[tuple[str, float | int | str | bool | None], ...]:
+    """The inactive profile's input range +-``r`` [m/s^2]."""
+    return (("cooperation.inactive.a_max", r), ("cooperation.inactive.d_max", -r))
+
+
 READINGS: tuple[Reading, ...] = (
     Reading(
         "fig7_wait",
@@ -151,16 +156,13 @@ READINGS: tuple[Reading, ...] = (
         "'larger rates')",
         SWEEP_KEYS,
         (
-            Choice("0.25", (("cooperation.inactive.a_max", 0.25), ("cooperation.inactive.d_max", -0.25))),
-            Choice(
-                "1.156 (first calibration)",
-                (("cooperation.inactive.a_max", 1.15625), ("cooperation.inactive.d_max", -1.15625)),
-            ),
-            Choice("0.1", (("cooperation.inactive.a_max", 0.1), ("cooperation.inactive.d_max", -0.1))),
-            Choice("0.5", (("cooperation.inactive.a_max", 0.5), ("cooperation.inactive.d_max", -0.5))),
+            Choice("0.25", _inactive_range(0.25)),
+            Choice("1.156 (first calibration)", _inactive_range(1.15625)),
+            Choice("0.1", _inactive_range(0.1)),
+            Choice("0.5", _inactive_range(0.5)),
         ),
-        "calibrated to the 0% feasibility (docs/model.md section 7): the lower r, the lower it is; 0.25 is the "
-        "calibration grid's edge, not a fit (the 0.35 is out of reach in plausible traffic)",
+        "calibrated toward the 0% feasibility (docs/model.md section 7): the lower r, the lower it is, but the "
+        "0.35 is out of reach in plausible traffic; 0.25 is a choice, advice an inactive driver still takes",
     ),
     Reading(
         "inactive_compliance",
