@@ -119,14 +119,48 @@ def idm_acceleration(
     return out
 
 
-def needed_braking(room_m: FloatArray, closing_mps: FloatArray, reaction_s: FloatArray) -> FloatArray:
-    """Deceleration [m/s^2, >= 0] that matches the leader's speed within ``room_m`` (the centre gap left
-    before the buffer circles touch), the leader holding speed, seen ``reaction_s`` late: ``dv^2 / (2 (room
-    - dv t_r))``; 0 when not closing, ``inf`` when there is no room left."""
+def needed_braking(
+    room_m: FloatArray, closing_mps: FloatArray, reaction_s: FloatArray,
+    leader_slows_mps: FloatArray | float = 0.0, leader_decel_mps2: FloatArray | float = np.inf,
+) -> FloatArray:  # fmt: skip
+    r"""Deceleration [m/s^2, >= 0] that keeps a driver out of ``room_m`` (the centre gap left before the buffer
+    circles touch) until he has the speed the vehicle ahead is heading for, the gap seen ``reaction_s``
+    :math:`t_r` late (he holds his speed that long).
+
+    The vehicle ahead brakes on at ``leader_decel_mps2`` :math:`b_l` until it is ``leader_slows_mps``
+    :math:`\Delta_l` slower than now (brake lights: it brakes for a slower vehicle ahead of it), then holds
+    that speed; ``closing_mps`` :math:`\Delta` is how much faster the driver is than that final speed. The
+    gap is smallest where the speeds meet (docs/model.md 3.18): after the leader has finished braking,
+
+    .. math::
+
+        b_1 = \frac{\Delta^2}{2\,(d + \Delta_l^2 / (2 b_l) - \Delta\,t_r)},
+
+    or, if with :math:`b_2` they meet while it still brakes (:math:`u_0 = \Delta - \Delta_l`, the
+    closing speed now, :math:`u_1 = u_0 + b_l t_r` once he reacts),
+
+    .. math::
+
+        b_2 = b_l + \frac{u_1^2}{2\,(d - u_0 t_r - b_l t_r^2 / 2)} ;
+
+    the larger of :math:`b_1` and a valid :math:`b_2`. For a leader holding speed (:math:`\Delta_l = 0`)
+    this is ``dv^2 / (2 (room - dv t_r))``; 0 when not closing, ``inf`` when there is no room left."""
     dv = np.maximum(closing_mps, 0.0)
-    room = room_m - dv * reaction_s
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out: FloatArray = np.where(dv <= 0.0, 0.0, np.where(room > 0.0, dv * dv / (2.0 * room), np.inf))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        slows = np.maximum(np.asarray(leader_slows_mps, dtype=np.float64), 0.0)
+        b_l = np.asarray(leader_decel_mps2, dtype=np.float64)
+        braking = slows > 0.0
+        credit = np.where(braking, slows * slows / (2.0 * b_l), 0.0)
+        room = room_m + credit - dv * reaction_s
+        b1 = np.where(dv <= 0.0, 0.0, np.where(room > 0.0, dv * dv / (2.0 * room), np.inf))
+        t_b = np.where(braking, slows / b_l, 0.0)  # when the leader has finished braking [s]
+        u0 = dv - slows
+        u1 = u0 + b_l * reaction_s
+        left = room_m - u0 * reaction_s - 0.5 * b_l * reaction_s**2
+        b2 = np.where(left > 0.0, b_l + u1 * u1 / (2.0 * left), np.inf)
+        meet = reaction_s + u1 / (b2 - b_l)
+        valid = braking & (reaction_s < t_b) & (u1 > 0.0) & (dv > 0.0) & ((left <= 0.0) | (meet <= t_b))
+        out: FloatArray = np.where(valid, np.maximum(b1, b2), b1)
     return out
 
 

@@ -317,7 +317,7 @@ class _Batch:
         self.y_target[i] = self.road.lane_center_y_m(lc.target_lane)
         self.y_origin[i] = self.road.lane_center_y_m(self.origin[i])
         run = np.array([i])  # each driver's desired speed makes his start an equilibrium of his IDM
-        centre, _ = self._leaders(run)
+        centre, _, _ = self._leaders(run)
         self.c_v0[i] = equilibrium_speed(self.cv[i], centre[0] - self.length, self.idm, self.idm_T[run])
         self.phase[i], self.wait_steps[i], self.abort_end[i] = WAITING, 0, math.nan
         self.min_dist[i] = math.inf
@@ -430,7 +430,7 @@ class _Batch:
         t = self.drivers
         idx = np.arange(len(self.scs))
         partial, safe = bool((t.compliance != 1.0).any()), bool(t.keeps_safe.any())
-        centre, v_lead = self._leaders(idx)
+        centre, v_lead, lead = self._leaders(idx)
         cv = self.cv[idx]
         own = cv * 0
         if partial:
@@ -438,8 +438,15 @@ class _Batch:
             own = idm_acceleration(cv, self.c_v0[idx], gap, cv - v_lead, self.idm, self.idm_T[idx, None])
         cap, cap_s = np.full_like(cv, np.inf), np.zeros_like(cv)
         if safe:
-            closing = cv - v_lead
-            needed = needed_braking(centre - self.buffer, closing, t.reaction_s[idx])
+            # brake lights: a CHDV ahead that brakes and is faster than the vehicle ahead of it brakes on
+            # until it has that one's speed (the TCAV ahead is taken to hold its speed)
+            chdv = lead < 4
+            j = np.minimum(lead, 3)
+            a_lead = np.take_along_axis(self.c_aprev[idx], j, axis=1)
+            v_next = np.take_along_axis(v_lead, j, axis=1)
+            slows = np.where(np.isfinite(centre) & chdv & (a_lead < 0.0), np.maximum(v_lead - v_next, 0.0), 0.0)
+            closing = cv - (v_lead - slows)
+            needed = needed_braking(centre - self.buffer, closing, t.reaction_s[idx], slows, -a_lead)
             cap = safety_cap(needed, t.keeps_safe[idx], self.idm.decel_mps2, self.limits[0])
             with np.errstate(divide="ignore", invalid="ignore"):
                 cap_s = np.where(np.isfinite(cap), closing / -cap, 0.0)
@@ -907,9 +914,9 @@ class _Batch:
         self.safety_steps[idx] += (a.safety & human).sum(axis=1)
         return np.where(human, a.u, planned)
 
-    def _leaders(self, idx: IntArray) -> tuple[FloatArray, FloatArray]:
+    def _leaders(self, idx: IntArray) -> tuple[FloatArray, FloatArray, IntArray]:
         """Each CHDV's vehicle ahead in its lane, among the other CHDVs and the TCAV once its body is in the
-        lane: centre gap [m] (``inf``: none) and speed [m/s], ``(k, 4)``."""
+        lane: centre gap [m] (``inf``: none), speed [m/s] and which (ROLES index, 4: the TCAV), ``(k, 4)``."""
         cx, cv = self.cx[idx], self.cv[idx]
         lane_y = self.road.lane_center_y_m(self.c_lane[idx])
         in_lane = np.abs(self.y[idx] - lane_y) < 0.5 * (self.road.lane_width_m + self.width)
@@ -921,7 +928,7 @@ class _Batch:
         j = np.argmin(ahead, axis=2)
         centre = np.take_along_axis(ahead, j[:, :, None], axis=2)[:, :, 0]
         v_lead = np.where(np.isfinite(centre), np.take_along_axis(V, j, axis=1), cv)
-        return centre, v_lead
+        return centre, v_lead, j
 
     def _rng(self, i: int) -> np.random.Generator:
         """Run ``i``'s execution-noise stream (apart from the traffic draw's)."""

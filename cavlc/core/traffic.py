@@ -20,9 +20,12 @@ is g(v_follower) alone, whatever the leader's speed: a follower several m/s
 faster than a leader close ahead can start on a collision course that no
 braking avoids (unsafe; the first release's numbers). With
 ``"safe_following"`` the gap is also at least ``min_time_gap * v_follower``
-and at least ``standstill + dv^2 / (2 |d_max|)`` for a follower closing at
+and at least ``g_k + dv^2 / (2 |d_max|)`` for a follower closing at
 ``dv``: braking at ``limits.d_max`` while its leader holds speed, it matches
-the leader's speed with the standstill gap left (the kinematic criterion; the
+the leader's speed with ``g_k`` left, the bumper gap of ``safety.l2`` centre
+to centre (at least the standstill gap; :func:`kept_gap_m`): a driver who
+takes no advice can still keep the safety check's same-lane distance (the
+kinematic criterion; the
 speeds themselves, and so their statistics, are the same draw).
 The TCAV arrives from a lane change faster than it started (it accelerated
 by a_max^L during the manoeuvre). ``controller.later_lane_speeds`` decides
@@ -72,12 +75,21 @@ def bumper_gap_m(headway: Headway, follower_speed_mps: float) -> float:
     return headway.standstill_m + headway.time_gap_s * max(follower_speed_mps, 0.0)
 
 
-def following_gap_m(traffic: Traffic, d_max_mps2: float, follower_mps: float, leader_mps: float) -> float:
-    """Bumper-to-bumper gap [m] of a follower behind its leader at the start (module docstring)."""
+def kept_gap_m(scenario: Scenario) -> float:
+    """The bumper gap [m] a follower braking at ``d_max`` keeps under ``safe_following``: ``l2`` centre to
+    centre (the same-lane distance of the safety check), at least the standstill gap."""
+    return max(scenario.traffic.headway.standstill_m, scenario.safety.l2_m - scenario.vehicle.length_m)
+
+
+def following_gap_m(
+    traffic: Traffic, d_max_mps2: float, follower_mps: float, leader_mps: float, kept_m: float
+) -> float:
+    """Bumper-to-bumper gap [m] of a follower behind its leader at the start (module docstring); ``kept_m``:
+    :func:`kept_gap_m`."""
     gap = bumper_gap_m(traffic.headway, follower_mps)
     if traffic.generator == "safe_following":
         closing = max(follower_mps - leader_mps, 0.0)
-        braking = traffic.headway.standstill_m + closing**2 / (2.0 * abs(d_max_mps2))
+        braking = kept_m + closing**2 / (2.0 * abs(d_max_mps2))
         gap = max(gap, traffic.min_time_gap_s * max(follower_mps, 0.0), braking)
     return gap
 
@@ -113,8 +125,10 @@ def place_chdvs(
         given = lc.chdv(role).speed_mps
         v[role] = max(drawn + shift, 0.0) if given is None else given
 
+    kept = kept_gap_m(scenario)
+
     def spacing(follower: str, leader: str) -> float:
-        return L + following_gap_m(scenario.traffic, scenario.limits.d_max_mps2, v[follower], v[leader])
+        return L + following_gap_m(scenario.traffic, scenario.limits.d_max_mps2, v[follower], v[leader], kept)
 
     centre = tcav_x_m - scenario.cav.offset_m
     span = spacing("FHDV1", "PHDV1")

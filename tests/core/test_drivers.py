@@ -133,6 +133,49 @@ def test_needed_braking_matches_the_leaders_speed_within_the_room(room: float, d
     assert x[0] == pytest.approx(gap, rel=1e-6, abs=1e-9)
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    room=st.floats(0.5, 80.0),
+    v_lead=st.floats(5.0, 40.0),
+    slows=st.floats(0.0, 15.0),
+    decel=st.floats(0.5, 8.0),
+    extra=st.floats(0.1, 10.0),
+    reaction=st.floats(0.0, 1.0),
+)
+def test_needed_braking_with_brake_lights_keeps_the_room(
+    room: float, v_lead: float, slows: float, decel: float, extra: float, reaction: float
+) -> None:
+    """A leader braking at ``decel`` until it is ``slows`` slower, a follower ``extra`` faster than the
+    leader's final speed: holding his speed for the reaction time and then braking at the needed
+    deceleration, he uses up the room and no more (integrated in small steps, both vehicles; not the closed
+    form). Where it says no braking is enough, braking at 1000 m/s^2 is not either."""
+    slows = min(slows, v_lead)
+    b = float(needed_braking(np.array([room]), np.array([extra]), np.array([reaction]), slows, decel)[0])
+    tau = 1e-4
+    least = smallest_gap(room, v_lead, slows, decel, extra, reaction, 1000.0 if b == np.inf else b, tau)
+    slack = (v_lead + extra) * tau * 2.0  # one step of either vehicle
+    if b == np.inf:
+        assert least < slack
+    else:
+        assert -slack <= least <= slack
+
+
+def smallest_gap(
+    room: float, v_lead: float, slows: float, decel: float, extra: float, reaction: float, b: float, tau: float
+) -> float:
+    """The smallest gap [m] left of ``room`` when the leader brakes at ``decel`` until ``slows`` slower and the
+    follower, ``extra`` faster than that, holds his speed for ``reaction`` and then brakes at ``b`` to it:
+    the speeds on a grid of step ``tau``, integrated by the trapezoid rule."""
+    v_final = v_lead - slows
+    end = reaction + extra / b + slows / decel + 1.0
+    t = np.arange(0.0, end + tau, tau)
+    v_l = np.maximum(v_lead - decel * t, v_final)
+    v_f = np.maximum(v_final + extra - b * np.maximum(t - reaction, 0.0), v_final)
+    rel = v_l - v_f
+    gap = room + np.concatenate([[0.0], np.cumsum(0.5 * (rel[1:] + rel[:-1]) * tau)])
+    return float(gap.min())
+
+
 def closing_follower(safe: bool) -> Scenario:
     """FHDV2 12 m behind FHDV1 (bumper to bumper) and 8 m/s faster; both drivers take no more than 1 m/s^2
     from the advice, for comfort (no comfort jerk: the first release's drivers otherwise). Their MPCs have

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from cavlc.core import dynamics
 from cavlc.core.config import CavStart, Headway, Scenario, Traffic
-from cavlc.core.traffic import draw_speeds, place_chdvs
+from cavlc.core.traffic import draw_speeds, kept_gap_m, place_chdvs
 
 #: same-lane pairs of a lane change's CHDVs, (follower, leader), rear to front
 PAIRS = (("FHDV2", "FHDV1"), ("FHDV1", "PHDV1"), ("PHDV1", "PHDV2"))
@@ -63,7 +63,9 @@ def test_safe_following_never_starts_on_an_unavoidable_collision_course(
     d_max = sc.limits.d_max_mps2
     for gap, v_f, v_l in generated(sc):
         assert gap >= min_time_gap * v_f - 1e-9  # the effective time gap
-        assert closest_approach_m(gap, v_f, v_l, d_max) >= standstill - 1e-3 * max(1.0, v_f - v_l)
+        # braking at d_max, he keeps the safety check's same-lane distance l2 (and the standstill gap)
+        kept = max(standstill, sc.safety.l2_m - sc.vehicle.length_m)
+        assert closest_approach_m(gap, v_f, v_l, d_max) >= kept - 1e-3 * max(1.0, v_f - v_l)
     # the speeds are the same draw as the independent generator's: the requested statistics are kept
     assert draw_speeds(sc) == draw_speeds(replace(sc, traffic=replace(traffic, generator="independent")))
 
@@ -89,5 +91,5 @@ def test_safe_following_only_widens_gaps() -> None:
     for (g_old, vf, vl), (g_new, vf2, vl2) in zip(old, new, strict=True):
         assert (vf, vl) == (vf2, vl2) and g_new >= g_old
         closing = max(vf - vl, 0.0)
-        needed = base.traffic.headway.standstill_m + closing**2 / (2 * abs(base.limits.d_max_mps2))
+        needed = kept_gap_m(base) + closing**2 / (2 * abs(base.limits.d_max_mps2))
         assert g_new == (g_old if g_old >= needed else needed)
