@@ -241,6 +241,10 @@ class Controller:
     # release's reading); "cooperation": at its own profile's d_max / a_max; "planned": where it planned
     # to be at the last step (its MPC's prediction, moved to its state now), else as "cooperation"
     far_rows: Literal["physical", "cooperation", "planned"] = "planned"
+    # where the lane change's acceleration puts every end point outside the near CHDVs' window, the TCAV
+    # may start holding its speed if that end point fits (it matches its speed to the gap, docs/model.md
+    # 3.9); False (the default, and the first release's): it waits
+    hold_to_fit: bool = False
 
 
 @dataclass(frozen=True)

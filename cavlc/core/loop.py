@@ -627,7 +627,15 @@ class _Batch:
         if self.controller.tcav_accel_mps2 is None:  # eq. 3, capped by a_max^L
             y_e = np.abs(self.y_target[idx] - self.y[idx])
             self.a_lc[idx] = lane_change_acceleration(self.v[idx], y_e, self.a_lat_max, self.tau, self.a_cap)
+        else:
+            self.a_lc[idx] = self.a_cap
         plan = self._plan(idx, False, self.a_lc[idx], np.full(len(idx), math.nan))
+        if self.controller.hold_to_fit:  # no end point in the window at a_lc: holding its speed, one may be
+            miss = np.flatnonzero(~plan.window_ok & (self.a_lc[idx] != 0.0))
+            if miss.size:
+                held = self._plan(idx[miss], False, np.zeros(miss.size), np.full(miss.size, math.nan))
+                fits = np.flatnonzero(held.window_ok)
+                put(plan, miss[fits], take(held, fits))
         x, cx = self.x[idx], self.cx[idx]
         l1, l2 = self.safety.l1_m, self.safety.l2_m
         gaps = np.stack([x - cx[:, F1], cx[:, P1] - x, cx[:, F1] - cx[:, F2], cx[:, P2] - cx[:, P1]], axis=1)
@@ -676,6 +684,7 @@ class _Batch:
             w = int(self.wait_steps[i])
             o.feasible_first_try, o.became_feasible = w == 0, True
             o.waited_s, o.start_t_s = w * self.tau, self.t
+            self.a_lc[i] = started.accel[n]  # the acceleration it starts with is the lane change's
             j = int(self.lc[i])
             if self.keep_events:
                 end = started.end_x[n] if started.has_path[n] else self.x[i]
@@ -684,7 +693,8 @@ class _Batch:
                     i,
                     "lane_change_started",
                     "info",
-                    f"to lane {self.scs[i].lane_changes[j].target_lane}, end x {end:.1f} m",
+                    f"to lane {self.scs[i].lane_changes[j].target_lane}, end x {end:.1f} m, "
+                    f"at {started.accel[n]:g} m/s^2",
                 )
         self.phase[gi] = CHANGING
         status[gi] = "changing"

@@ -227,6 +227,18 @@ READINGS: tuple[Reading, ...] = (
         "ISO 15622's limit on an ACC's acceleration, 2 m/s^2; eq. 3 as printed asks for its cap a_max^L "
         "(3.02 m/s^2) in every lane change, and in a bi-lane change takes the TCAV past 100 mph",
     ),
+    Reading(
+        "hold_to_fit",
+        "May the TCAV start holding its speed where accelerating takes its end point out of the window (3.9)?",
+        SWEEP_KEYS,
+        (
+            Choice("no", _all("controller.hold_to_fit", False)),
+            Choice("yes", _all("controller.hold_to_fit", True)),
+        ),
+        "a merging driver matches his speed to the gap; accelerating at 2 m/s^2 over the 2-3 s of a lane "
+        "change gains 4-9 m on the gap, more than the window's half width at 45-50 mph, where the T v gaps "
+        "are shortest (no first try there); 'no' is the first release's",
+    ),
 )
 
 
@@ -272,6 +284,7 @@ PRESETS: tuple[Preset, ...] = (
             ("comfort_jerk", "none"),
             ("far_rows", "physical"),
             ("tcav_accel", "eq. 3 cap"),
+            ("hold_to_fit", "no"),
         ),
     ),
 )
