@@ -72,11 +72,16 @@ def _summary(path: str) -> str:
 
 @app.command()
 def validate(
-    files: Annotated[list[Path], typer.Argument(help="Scenario or sweep files (YAML).", show_default=False)],
+    files: Annotated[
+        list[Path],
+        typer.Argument(help="Scenario or sweep files (YAML), or names of shipped scenarios.", show_default=False),
+    ],
 ) -> None:
     """Check scenario files against the schema and the semantic rules; report every error at once."""
+    from cavlc.scenario.shipped import resolve
+
     failed = False
-    for path in files:
+    for path in map(resolve, files):
         try:
             typer.echo(_summary(str(path)))
         except ScenarioError as exc:
@@ -89,7 +94,9 @@ def validate(
 
 @app.command()
 def run(
-    scenario_file: Annotated[Path, typer.Argument(metavar="SCENARIO", help="A scenario file (YAML).")],
+    scenario_file: Annotated[
+        Path, typer.Argument(metavar="SCENARIO", help="A scenario file (YAML), or the name of a shipped scenario.")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     trace: Annotated[
         Path | None,
@@ -126,7 +133,9 @@ def run(
 
     from cavlc.outputs.tracefile import trace_format
     from cavlc.scenario import load_scenario
+    from cavlc.scenario.shipped import resolve
 
+    scenario_file = resolve(scenario_file)
     if trace is not None:
         trace_format(trace)  # a bad extension is bad input, found before the run
     if no_record and (out is not None or spawn or timings):
@@ -242,10 +251,13 @@ def check(
 
 
 def _load_sweep(sweep_file: Path) -> Scenario:
-    """A sweep file's scenario; exit 2 on bad input or a file without a sweep section."""
+    """A sweep file's scenario (or a shipped one's, by name); exit 2 on bad input or a file without a sweep
+    section."""
     from cavlc.experiments.plan import plan_sweep
     from cavlc.scenario import load_scenario
+    from cavlc.scenario.shipped import resolve
 
+    sweep_file = resolve(sweep_file)
     with _sweep_errors(where=sweep_file):
         scenario = load_scenario(sweep_file)
         _runnable(scenario, sweep_file)
@@ -277,7 +289,12 @@ ResumeOption = Annotated[bool, typer.Option("--resume", help="Skip the samples a
 
 @app.command()
 def sweep(
-    sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP", help="A sweep file (YAML with a 'sweep' section).")],
+    sweep_file: Annotated[
+        Path,
+        typer.Argument(
+            metavar="SWEEP", help="A sweep file (YAML with a 'sweep' section), or the name of a shipped one."
+        ),
+    ],
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     out: Annotated[
@@ -331,7 +348,8 @@ def reproduce(
     scheduler: SchedulerOption = None,
     resume: ResumeOption = False,
     scenarios: Annotated[
-        Path | None, typer.Option("--scenarios", help="Where the shipped sweeps are (default: the repository's).")
+        Path | None,
+        typer.Option("--scenarios", help="Where the three sweep files are (default: the shipped ones).", metavar="DIR"),
     ] = None,
     preset: Annotated[
         str | None,
@@ -357,8 +375,9 @@ def reproduce(
     from cavlc.experiments.session import Execution
     from cavlc.experiments.session import reproduce as run_reproduction
     from cavlc.experiments.session import sensitivity as run_sensitivity
+    from cavlc.scenario.shipped import shipped_dir
 
-    where = scenarios or Path(__file__).resolve().parent.parent / "scenarios"
+    where = scenarios or shipped_dir()
     with _sweep_errors(out):
         chosen = dict(find_preset(preset).choices) if preset else {}
         chosen.update(parse_readings(reading or []))
@@ -412,8 +431,7 @@ def calibrate(
     if samples < 1:
         typer.echo(f"error: expected --samples >= 1, found {samples}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT)
-    path = sweep_file or Path(__file__).resolve().parent.parent / "scenarios" / "fig7_feasibility.yaml"
-    scenario = _load_sweep(path)
+    scenario = _load_sweep(sweep_file or Path("fig7_feasibility.yaml"))
     if quick:
         result = run_calibration(
             scenario,
@@ -444,6 +462,36 @@ def calibrate(
         f"as YAML:\ntraffic:\n  headway: {{time_gap: {t:.4g} s}}\ncooperation:\n"
         f"  inactive: {{a_max: {r:.4g} m/s^2, d_max: {-r:.4g} m/s^2}}"
     )
+
+
+@app.command("scenarios")
+def list_scenarios(
+    copy: Annotated[
+        Path | None,
+        typer.Option(
+            "--copy",
+            help="Copy them into DIR, with the schema beside them (their modelines point at it).",
+            metavar="DIR",
+        ),
+    ] = None,
+) -> None:
+    """List the shipped scenarios (any command takes one by name, e.g. 'cavlc run bilane'), or copy them."""
+    from cavlc.scenario.schema import schema_text
+    from cavlc.scenario.shipped import copy_to, shipped
+
+    if copy is not None:
+        try:
+            copied = copy_to(copy, schema_text())
+        except CavlcError as exc:
+            typer.echo(str(exc), err=True)
+            raise typer.Exit(EXIT_BAD_INPUT) from None
+        for path in copied:
+            typer.echo(f"copied {path}")
+        typer.echo(f"copied {copy / 'scenario.schema.json'} (the schema the copies' modelines name)")
+        return
+    for path in shipped():
+        typer.echo(f"{path.stem}: {_summary(str(path)).split(': ok: ', 1)[1]}")
+    typer.echo(f"(in {shipped()[0].parent if shipped() else '?'})")
 
 
 @app.command()

@@ -2,7 +2,8 @@
 
 ``schemas/scenario.schema.json`` in the repository is the single source of
 truth; the wheel ships the same file inside the package
-(``cavlc/scenario/scenario.schema.json``, see ``pyproject.toml``).
+(``cavlc/schemas/scenario.schema.json``, see ``pyproject.toml``), beside the shipped
+scenarios (``cavlc/scenarios``), so that their modelines resolve there too.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ SCHEMA_NAME = "scenario.schema.json"
 
 
 def schema_path() -> Path:
-    """The schema file: inside the installed package, else the source checkout's."""
-    packaged = resources.files("cavlc.scenario") / SCHEMA_NAME
+    """The schema file: inside the installed package (``cavlc/schemas``), else the source checkout's."""
+    packaged = resources.files("cavlc") / "schemas" / SCHEMA_NAME
     if packaged.is_file():
         return Path(str(packaged))
     return Path(__file__).resolve().parents[2] / "schemas" / SCHEMA_NAME
