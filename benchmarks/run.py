@@ -48,8 +48,12 @@ by :func:`cavlc.core.qp.solve_group`).
   engine made them; also one QP at a time, a group of one per QP), per QP,
   steady state after cvxpy's compile; its solution checked against cavlc's.
   Target >= 20.
-- :func:`startup`: ``cavlc --help`` and ``cavlc validate scenarios/single.yaml``
-  against ``python -c pass`` (medians of 5).
+- :func:`startup`: ``cavlc --help``, ``cavlc validate scenarios/single.yaml``
+  (the console script and ``python -m cavlc``) and ``python -c "import
+  cavlc.cli"``, each in fresh processes, against ``python -c pass`` in the
+  same rounds (alternated, after a warm-up round; medians of 11, ``--quick``
+  7); where ``cavlc validate``'s imports go (``-X importtime``, by the
+  package that started them) and typer's version in the details.
 - :func:`throughput`: lane changes per second per core on the quick fig7
   sweep in process, ``worker_scaling_2`` = time(1 worker) / time(2 workers)
   on the same sweep, and ``throughput_daqp_over_piqp`` = time(piqp) /
@@ -94,6 +98,7 @@ import argparse
 import contextlib
 import dataclasses
 import functools
+import importlib.metadata
 import importlib.util
 import json
 import math
@@ -190,8 +195,8 @@ class Size:
 
 SIZES = {
     "smoke": Size("smoke", 160, 8, 320, 40, 2, 1, 2, 1, 1, (1, 10), 3, 1, 0.2, "single", 0, 1, 1, 1, 1, 240, 1),
-    "quick": Size("quick", 10, 4, 40, 600, 5, 5, 4, 2, 2, (2, 20), 5, 2, 0.2, "bilane", 3, 1, 2, 3, 4, 48, 2),
-    "full": Size("full", 1, 1, 10, 6000, 5, 10, 4, 2, 2, (10, 100), 5, 2, None, "bilane", 12, 3, 6, 15, 4, None, 2),
+    "quick": Size("quick", 10, 4, 40, 600, 7, 5, 4, 2, 2, (2, 20), 5, 2, 0.2, "bilane", 3, 1, 2, 3, 4, 48, 2),
+    "full": Size("full", 1, 1, 10, 6000, 11, 10, 4, 2, 2, (10, 100), 5, 2, None, "bilane", 12, 3, 6, 15, 4, None, 2),
 }
 
 
@@ -932,36 +937,92 @@ def cvxpy_speedup(size: Size) -> tuple[Figures, dict[str, Any]]:
     return fig, {"us_per_qp": us, "passes_us": runs, "solver": chosen}
 
 
-def _median_run(cmd: list[str], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+def _median_runs(commands: dict[str, list[str]], repeats: int) -> dict[str, list[float]]:
+    """Wall times of each command in a fresh process, ``repeats`` rounds after a warm-up round (not kept:
+    the first start after a build reads the files from disk), the commands alternated in every round so
+    that a change of the machine's load falls on all of them alike."""
+    times: dict[str, list[float]] = {name: [] for name in commands}
+    for round_ in range(repeats + 1):
+        for name, cmd in commands.items():
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
+            if round_:
+                times[name].append(time.perf_counter() - t0)
+    return times
 
 
-def startup(repeats: int) -> Figures:
-    """``cavlc --help`` and ``cavlc validate`` against a bare interpreter (subprocess medians of ``repeats``)."""
-    script = Path(sys.executable).parent / "cavlc"
-    cavlc = [str(script)] if script.exists() else [sys.executable, "-m", "cavlc"]
-    bare = _median_run([sys.executable, "-c", "pass"], repeats)
-    help_ = _median_run([*cavlc, "--help"], repeats)
-    validate = _median_run([*cavlc, "validate", str(SCENARIOS / "single.yaml")], repeats)
-    fig = {
-        "startup_python_ms": bare * 1e3,
-        "startup_help_ms": help_ * 1e3,
-        "startup_validate_ms": validate * 1e3,
-        "startup_help_ratio": help_ / bare,
-        "startup_validate_ratio": validate / bare,
-        "startup_repeats": float(repeats),
-    }
-    print(
-        f"startup (medians of {repeats}): python -c pass {bare * 1e3:.0f} ms; cavlc --help {help_ * 1e3:.0f} ms "
-        f"({fig['startup_help_ratio']:.1f}x); cavlc validate single.yaml {validate * 1e3:.0f} ms "
-        f"({fig['startup_validate_ratio']:.1f}x)"
+def import_time_by_package(cmd: list[str], top: int = 8) -> dict[str, float]:
+    """Where a command's imports go: ``python -X importtime``'s cumulative times [ms] of the imports made at
+    the top (not inside another import), summed by the package they start with (an import a package makes
+    when it runs, pydantic's under a typer call, counts for that package). The ``top`` largest, then the rest
+    and the total."""
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", *cmd], check=True, capture_output=True, text=True, cwd=ROOT
     )
-    return fig
+    by_package: dict[str, float] = {}
+    for line in proc.stderr.splitlines():
+        fields = line.removeprefix("import time:").split("|")
+        if not line.startswith("import time:") or len(fields) != 3 or not fields[1].strip().isdigit():
+            continue  # the header line, or not importtime's
+        name = fields[2].rstrip()
+        if name.startswith("  "):  # imported by another import: in that one's cumulative time
+            continue
+        package = name.strip().split(".")[0]
+        by_package[package] = by_package.get(package, 0.0) + int(fields[1]) / 1e3
+    ranked = sorted(by_package.items(), key=lambda kv: -kv[1])
+    out = dict(ranked[:top])
+    out["(other)"] = sum(v for _, v in ranked[top:])
+    out["(total)"] = sum(by_package.values())
+    return out
+
+
+def startup(repeats: int) -> tuple[Figures, dict[str, Any]]:
+    """The command line's start-up against a bare interpreter, measured in the same rounds (subprocess
+    medians of ``repeats``): ``cavlc --help``, ``cavlc validate`` (the console script and ``python -m
+    cavlc``) and the CLI module's import alone."""
+    script = Path(sys.executable).parent / "cavlc"
+    module = [sys.executable, "-m", "cavlc"]
+    cavlc = [str(script)] if script.exists() else module
+    single = str(SCENARIOS / "single.yaml")
+    commands = {
+        "python": [sys.executable, "-c", "pass"],
+        "import_cli": [sys.executable, "-c", "import cavlc.cli"],
+        "help": [*cavlc, "--help"],
+        "validate": [*cavlc, "validate", single],
+        "module_validate": [*module, "validate", single],
+    }
+    times = _median_runs(commands, repeats)
+    median = {name: statistics.median(t) for name, t in times.items()}
+    bare = median["python"]
+    fig: Figures = {f"startup_{name}_ms": t * 1e3 for name, t in median.items()}
+    fig.update({f"startup_{name}_ratio": median[name] / bare for name in commands if name != "python"})
+    fig["startup_repeats"] = float(repeats)
+    imports = import_time_by_package(["-m", "cavlc", "validate", single])
+    try:
+        typer_version = importlib.metadata.version("typer")
+    except importlib.metadata.PackageNotFoundError:
+        typer_version = "not installed"
+    print(
+        f"startup (medians of {repeats}, alternated): python -c pass {bare * 1e3:.0f} ms; "
+        + "; ".join(
+            f"{label} {median[name] * 1e3:.0f} ms ({fig[f'startup_{name}_ratio']:.1f}x)"
+            for name, label in (
+                ("import_cli", "import cavlc.cli"),
+                ("help", "cavlc --help"),
+                ("validate", "cavlc validate single.yaml"),
+                ("module_validate", "python -m cavlc validate"),
+            )
+        )
+        + f"; typer {typer_version}"
+    )
+    print(
+        "  python -m cavlc validate, imports by package [ms]: " + ", ".join(f"{k} {v:.0f}" for k, v in imports.items())
+    )
+    return fig, {
+        "times_s": times,
+        "typer": typer_version,
+        "validate_import_ms_by_package": imports,
+    }
 
 
 def _lane_changes(run: Any) -> int:

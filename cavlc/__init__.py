@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from cavlc._version import __version__
 from cavlc.errors import CavlcError, ScenarioError
 
 if TYPE_CHECKING:
@@ -23,7 +24,6 @@ if TYPE_CHECKING:
     from cavlc.api import sweep as sweep
     from cavlc.api import with_preset as with_preset
 
-__version__ = "0.1.0"
 
 _API = ("Run", "load_scenario", "read_results", "readings", "run", "sample_of", "sweep", "with_preset")
 

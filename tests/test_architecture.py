@@ -2,11 +2,13 @@
 
 The package is in layers, each importing only its own and the ones below:
 
-0. ``cavlc.core`` (the model; its configuration ``cavlc.core.config``) and ``cavlc.errors``;
+0. ``cavlc.core`` (the model; its configuration ``cavlc.core.config``), ``cavlc.errors``,
+   ``cavlc._version`` and ``cavlc.provenance`` (what made an output: versions, commit, command line);
 1. ``cavlc.scenario``: the scenario language (YAML, schema, units, field paths, semantic checks);
 2. ``cavlc.outputs``: trace files, recordings, run summaries;
 3. ``cavlc.experiments``: sweeps, results, statistics, figures, reports;
-4. ``cavlc.cli`` (and ``cavlc.__main__``).
+4. ``cavlc.api`` (the Python API), ``cavlc.cli`` built on it (and ``cavlc.__main__``), and the
+   package's face ``cavlc`` (``__init__``), which re-exports the API.
 
 The core also imports no third-party package that reads files' formats, draws or talks to a user.
 """
@@ -23,10 +25,13 @@ PACKAGE = Path(__file__).resolve().parent.parent / "cavlc"
 LAYERS = {
     "cavlc.core": 0,
     "cavlc.errors": 0,
-    "cavlc": 0,  # the package's face (__init__: its version)
+    "cavlc": 4,  # the package's face (__init__: the API, re-exported)
+    "cavlc._version": 0,
     "cavlc.scenario": 1,
     "cavlc.outputs": 2,
     "cavlc.experiments": 3,
+    "cavlc.provenance": 0,
+    "cavlc.api": 4,
     "cavlc.cli": 4,
     "cavlc.__main__": 4,
 }

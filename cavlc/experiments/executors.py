@@ -314,8 +314,10 @@ def _dask_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], address: str
     try:
         import distributed
         from distributed.scheduler import KilledWorker
-    except ImportError:  # pragma: no cover - a dependency
-        raise SweepError("expected dask[distributed] to be installed for --scheduler, found it missing") from None
+    except ImportError:  # pragma: no cover - the cluster extra, not installed
+        raise SweepError(
+            'expected dask[distributed] to be installed for --scheduler, found it missing: pip install "cavlc[cluster]"'
+        ) from None
     try:
         dd: Any = distributed  # untyped library
         client = dd.Client(address, timeout=10, set_as_default=False)
