@@ -7,6 +7,7 @@ from a results directory at any time.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -22,16 +23,21 @@ from cavlc.experiments.plan import SweepPlan, plan_sweep, with_reduced_grid
 from cavlc.experiments.readings import DEFAULT_PRESET, reading
 from cavlc.experiments.results import read_results, sweep_hash
 from cavlc.experiments.stats import (
+    ALPHA,
+    PAIRED_OUTCOMES,
     TIME_LIMIT_S,
     CellStats,
+    PairComparison,
+    PairedDifference,
+    PairedSummary,
     Rate,
     VariantSummary,
     cell_stats,
     columns_of,
+    paired_comparisons,
     variant_summaries,
 )
-
-MPS_PER_MPH = 0.44704
+from cavlc.scenario.units import MPS_PER_MPH
 
 
 @dataclass(frozen=True)
@@ -45,6 +51,7 @@ class SweepSummary:
     samples_with_violations: int = 0
     rows: int = 0
     requested: dict[str, dict[str, str]] = field(default_factory=dict)  # variant -> outcome -> text
+    paired: PairedSummary | None = None  # the paired comparisons of the variants (None: not computed)
 
     def variant(self, name: str) -> VariantSummary:
         return next(v for v in self.variants if v.variant == name)
@@ -59,6 +66,18 @@ def _json(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [_json(v) for v in obj]
     return obj
+
+
+def _dumps(obj: Any, indent: str = "") -> str:
+    """JSON as ``json.dumps(obj, indent=2)`` writes it, but a list of numbers, strings and nulls on one line
+    (the per-cell columns of the paired comparisons)."""
+    inner = indent + "  "
+    if isinstance(obj, dict) and obj:
+        items = (f"{inner}{json.dumps(str(k))}: {_dumps(v, inner)}" for k, v in obj.items())
+        return "{\n" + ",\n".join(items) + "\n" + indent + "}"
+    if isinstance(obj, list) and any(isinstance(v, dict | list) for v in obj):
+        return "[\n" + ",\n".join(inner + _dumps(v, inner) for v in obj) + "\n" + indent + "]"
+    return json.dumps(obj)
 
 
 def _mph(path: str, values: Sequence[float]) -> str:
@@ -95,7 +114,10 @@ def summarize_sweep(
         values = [a.values for a in plan.sweep.axes]
         paths = sweep_figures(out, cells, variants, axes, values, max_time)
     requested = requested_outcomes(cols, names, plan.sweep.report)
-    summary = SweepSummary(plan, cells, variants, errors, collisions, paths, violating, table.num_rows, requested)
+    paired = paired_comparisons(cols, names)
+    summary = SweepSummary(
+        plan, cells, variants, errors, collisions, paths, violating, table.num_rows, requested, paired=paired
+    )
     doc = {
         "sweep": plan.base.name,
         "sweep_hash": sweep_hash(plan.base),
@@ -110,11 +132,15 @@ def summarize_sweep(
         "failed_sample_time_s": max_time,
         "variants": {v.variant: v.as_dict() for v in variants},
         "report": requested,
+        "paired": paired_doc(paired),
         "run": run_info or {},
     }
-    (out / "summary.json").write_text(json.dumps(_json(doc), indent=2) + "\n")
+    from cavlc.provenance import provenance, with_markdown_line  # what made them (docs/experiments.md)
+
+    doc["provenance"] = provenance(sweep_hash(plan.base))
+    (out / "summary.json").write_text(_dumps(_json(doc)) + "\n")
     (out / "cells.json").write_text(json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
-    (out / "report.md").write_text(sweep_report(summary))
+    (out / "report.md").write_text(with_markdown_line(sweep_report(summary), doc["provenance"]))
     return summary
 
 
@@ -204,6 +230,104 @@ def _variant_table(summary: SweepSummary) -> list[str]:
     return lines
 
 
+def _g(x: float | None) -> float | None:
+    """Six significant digits (the per-cell columns of summary.json)."""
+    return None if x is None else float(f"{x:.6g}")
+
+
+def _pair_key(c: PairComparison) -> str:
+    return f"{c.a} vs {c.b}"
+
+
+def paired_doc(paired: PairedSummary) -> dict[str, Any]:
+    """``summary.json``'s ``paired``: per outcome, per pair of variants (A the earlier), the overall table of
+    pairs, A - B, its interval and McNemar's p, how many cells differ at ``alpha``, and per cell the same as
+    columns (the k-th value of each column is of the k-th cell of ``cells``, the cells' grid indices)."""
+    doc: dict[str, Any] = {
+        "same_initial_states": paired.same_initial_states,
+        "alpha": ALPHA,
+        "definitions": {
+            "pairs": "the rows of two variants with the same cell and sample index (the same initial states), "
+            "both without error",
+            "both, only_a, only_b, neither": "pairs where the outcome held for both variants, A only, B only, neither",
+            "difference": "share of A - share of B = (only_a - only_b) / n",
+            "ci": "95% interval of the difference: Newcombe's hybrid score interval for paired proportions "
+            "(Newcombe 1998, Stat. Med. 17:2635, method 10), from Wilson intervals",
+            "mcnemar_p": "exact two-sided McNemar test: binomial test of only_a of only_a + only_b at 1/2; "
+            "1 without discordant pairs",
+            "feasible_within_wait": "every lane change became feasible within its wait (column feasible_within_wait)",
+            "completed_within_10s": "completed with a total time <= 10 s (not over_10s_or_failed)",
+        },
+        "cells": [list(k) for k in paired.comparisons[0].cells] if paired.comparisons else [],
+        "outcomes": {},
+    }
+    for c in paired.comparisons:
+        a_higher, b_higher = c.significant_cells()
+        ds = list(c.cells.values())
+        doc["outcomes"].setdefault(c.outcome, {})[_pair_key(c)] = {
+            "a": c.a,
+            "b": c.b,
+            **c.overall.as_dict(),
+            "cells_significant": {"a_higher": a_higher, "b_higher": b_higher, "of": len(ds)},
+            "cells": {
+                "n": [d.n for d in ds],
+                "both": [d.both for d in ds],
+                "only_a": [d.only_a for d in ds],
+                "only_b": [d.only_b for d in ds],
+                "neither": [d.neither for d in ds],
+                "difference": [_g(d.difference) for d in ds],
+                "lo": [_g(d.lo) for d in ds],
+                "hi": [_g(d.hi) for d in ds],
+                "mcnemar_p": [_g(d.p_value) for d in ds],
+            },
+        }
+    return doc
+
+
+def _p(p: float) -> str:
+    return f"{p:.3g}"
+
+
+def _diff(d: PairedDifference) -> str:
+    if d.difference is None:
+        return "n/a"
+    return f"{100 * d.difference:+.1f} pp [{100 * d.lo:+.1f}, {100 * d.hi:+.1f}]"
+
+
+def _paired_lines(summary: SweepSummary) -> list[str]:
+    """The overall paired comparisons of a sweep's report.md, with how many cells differ (not each cell)."""
+    paired = summary.paired
+    if paired is None or summary.plan.n_variants < 2:
+        return []
+    if not paired.same_initial_states:
+        return [
+            "Paired comparisons: none; the variants of a cell do not share initial states "
+            "(`sweep.paired_variants: false`).",
+            "",
+        ]
+    lines = [
+        "Paired comparisons: the variants of a cell meet the same initial states, sample by sample, so each pair "
+        "of variants (A, B) is compared over the pairs of rows with the same cell and sample (both without "
+        "error): in how many pairs the outcome held for both, A only, B only, neither; the difference of the "
+        "shares A - B (percentage points) with Newcombe's hybrid score 95% interval for paired proportions; "
+        "the exact two-sided McNemar test. Cells p < 0.05: the cells where the same test within the cell "
+        "differs at 0.05, with A higher / B higher (where the variants do not differ, at most about 1 in 20 "
+        "cells would by chance); per-cell numbers in `summary.json` (`paired`).",
+        "",
+        "| outcome | A | B | pairs | both | only A | only B | neither | A - B [95% CI] | McNemar p "
+        "| cells p < 0.05 (A / B higher) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for c in paired.comparisons:
+        d = c.overall
+        a_higher, b_higher = c.significant_cells()
+        lines.append(
+            f"| {PAIRED_OUTCOMES[c.outcome]} | {c.a} | {c.b} | {d.n} | {d.both} | {d.only_a} | {d.only_b} "
+            f"| {d.neither} | {_diff(d)} | {_p(d.p_value)} | {a_higher} / {b_higher} of {len(c.cells)} |"
+        )
+    return [*lines, ""]
+
+
 def sweep_report(summary: SweepSummary, *, heading: str = "#", prefix: str = "") -> str:
     """Markdown of one sweep; figures are linked as ``prefix + file name``."""
     plan = summary.plan
@@ -218,6 +342,7 @@ def sweep_report(summary: SweepSummary, *, heading: str = "#", prefix: str = "")
         *_variant_table(summary),
         "",
         *_requested_table(summary),
+        *_paired_lines(summary),
     ]
     for p in summary.figures:
         if p.suffix == ".png":
@@ -243,6 +368,15 @@ PAPER: dict[str, dict[str, float | None]] = {
 }
 
 
+#: The paper's orderings checked pair by pair: (sweep, figure, outcome, variants from the highest down);
+#: each adjacent pair is one ordering.
+ORDERINGS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
+    ("fig7", "Figure 7", "feasible_within_wait", ("100%", "50% PHDV", "50% FHDV", "0%")),
+    ("fig9", "Figure 9", "completed_within_10s", ("100/100", "50/100", "50/50", "0/0")),
+    ("fig10", "Figure 10", "completed_within_10s", ("near", "far")),
+)
+
+
 def quick(scenario: Scenario) -> Scenario:
     """The reduced grid and sample count of ``--quick``."""
     return with_reduced_grid(
@@ -253,6 +387,33 @@ def quick(scenario: Scenario) -> Scenario:
         },
         samples=QUICK_SAMPLES,
     )
+
+
+def paper_orderings(by: Mapping[str, SweepSummary]) -> list[dict[str, Any]]:
+    """Each of the paper's orderings (:data:`ORDERINGS`), ``higher`` > ``lower``, by the paired comparison of
+    the two variants over the whole grid: ``holds`` (higher - lower > 0, McNemar p < alpha), ``holds, not
+    significant``, ``reversed`` (< 0; ``significant`` says whether p < alpha), ``equal`` (no difference), or
+    ``not checked`` (a variant missing, or the variants not paired)."""
+    out: list[dict[str, Any]] = []
+    for key, figure, outcome, order in ORDERINGS:
+        s = by.get(key)
+        for higher, lower in itertools.pairwise(order):
+            d = s.paired.between(outcome, higher, lower) if s is not None and s.paired is not None else None
+            entry: dict[str, Any] = {"figure": figure, "outcome": outcome, "higher": higher, "lower": lower}
+            if d is None or d.difference is None:
+                out.append({**entry, "verdict": "not checked"})
+                continue
+            diff = d.difference
+            verdict = (
+                ("holds" if d.significant() else "holds, not significant")
+                if diff > 0
+                else ("reversed" if diff < 0 else "equal")
+            )
+            out.append(
+                {**entry, "verdict": verdict, "significant": d.significant(), "difference": diff,
+                 "ci": [d.lo, d.hi], "mcnemar_p": d.p_value, "pairs": d.n}
+            )  # fmt: skip
+    return out
 
 
 def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSummary) -> dict[str, Any]:
@@ -302,6 +463,7 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
             *(f"location_share_within_10s {k}" for k in PAPER["location_share_within_10s"]),
         ],
         "findings": qualitative_findings(fig7, fig9),
+        "orderings": paper_orderings({"fig7": fig7, "fig9": fig9, "fig10": fig10}),
         "definitions": {
             "feasibility": "share of samples whose lane change became feasible within the waiting limit "
             "(first-try feasibility beside it)",
@@ -502,6 +664,41 @@ def _findings_lines(findings: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _orderings_lines(orderings: Sequence[dict[str, Any]]) -> list[str]:
+    if not orderings:
+        return []
+    lines = [
+        "## The paper's orderings, paired",
+        "",
+        "Each ordering of adjacent patterns, tested on the pairs of samples that met the same initial states "
+        "(same cell and sample) in both: the exact two-sided McNemar test, at 0.05, and the difference of the "
+        "shares with Newcombe's hybrid score 95% interval for paired proportions (each sweep's report has every "
+        "pair).",
+        "",
+    ]
+    for o in orderings:
+        what = {"feasible_within_wait": "feasibility", "completed_within_10s": "completion within 10 s"}
+        head = f"- {o['figure']}, {what.get(o['outcome'], o['outcome'])}, {o['higher']} > {o['lower']}: "
+        if o["verdict"] == "not checked":
+            lines.append(head + "not checked (a pattern missing, or the patterns not paired).")
+            continue
+        numbers = (
+            f"{o['higher']} - {o['lower']} = {o['difference']:+.3f} [{o['ci'][0]:+.3f}, {o['ci'][1]:+.3f}] "
+            f"over {o['pairs']} pairs"
+        )
+        p = _p(o["mcnemar_p"])
+        if o["verdict"] == "holds":
+            lines.append(head + f"holds (p = {p}); {numbers}.")
+        elif o["verdict"] == "holds, not significant":
+            lines.append(head + f"holds, not significant (p = {p}); {numbers}.")
+        elif o["verdict"] == "reversed":
+            sig = "significant" if o["significant"] else "not significant"
+            lines.append(head + f"reversed ({sig}, p = {p}); {numbers}.")
+        else:
+            lines.append(head + f"equal (p = {p}); {numbers}.")
+    return lines
+
+
 def _readings_lines(doc: dict[str, Any]) -> list[str]:
     from cavlc.experiments.readings import READINGS
 
@@ -613,6 +810,8 @@ def reproduction_report(
         f"Errors (samples where the model raised): {doc['errors']}.",
         "",
         *_findings_lines(doc["findings"]),
+        "",
+        *_orderings_lines(doc.get("orderings", [])),
         "",
         *_differences_lines(doc),
         "",

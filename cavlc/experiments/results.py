@@ -2,7 +2,8 @@
 
 Layout of ``DIR``::
 
-    sweep.json            identity of the sweep (hash of its loaded scenario) and its size
+    sweep.json            identity of the sweep (hash of its loaded scenario) and its size; provenance
+    sweep.yaml            the sweep as it ran (cavlc.experiments.session.write_sweep_file)
     parts/part-NNNNN.parquet   one file per finished batch, written atomically (temp + rename)
     results.parquet       all rows, ordered by sample index (written at the end)
 
@@ -12,6 +13,13 @@ to skip. :func:`compact` reads the parts, orders the rows by ``index``
 (dropping duplicates, which can only be identical re-runs) and writes
 ``results.parquet`` with fixed row groups and no timestamps, so that its
 table is the same whatever the executor, the batches or the interruptions.
+
+Provenance (:mod:`cavlc.provenance`: versions, git commit, the sweep's hash,
+the command line) is in ``sweep.json`` (``provenance``: the latest run's;
+``earlier_provenance``: those of the runs a resumed sweep completes) and in
+the Parquet schema metadata of every part (the run that wrote it) and of
+``results.parquet`` (the run that compacted it), under ``cavlc.provenance``.
+It is no part of the identity: a sweep resumes whatever its provenance.
 
 Columns (SI units; null where a value does not apply):
 
@@ -46,7 +54,6 @@ Columns (SI units; null where a value does not apply):
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -61,14 +68,19 @@ import pyarrow.parquet as pq
 from cavlc.core.config import Scenario
 from cavlc.experiments.plan import SweepError, SweepPlan
 from cavlc.experiments.worker import Row
+from cavlc.outputs.summary import scenario_hash
+from cavlc.provenance import provenance
 
 FORMAT_VERSION = 1
 ROW_GROUP = 4096
 _PART = re.compile(r"^part-(\d+)\.parquet$")
+#: Key of the provenance (JSON) in the schema metadata of the parts and of ``results.parquet``.
+PROVENANCE_KEY = b"cavlc.provenance"
 
 
-def results_schema(axis_fields: Sequence[str]) -> pa.Schema:
-    """The Parquet schema of a sweep's rows (see the module docstring)."""
+def results_schema(axis_fields: Sequence[str], prov: dict[str, Any] | None = None) -> pa.Schema:
+    """The Parquet schema of a sweep's rows (see the module docstring); with ``prov``, a provenance in
+    its metadata (``PROVENANCE_KEY``)."""
     i64, f64, s, b = pa.int64(), pa.float64(), pa.string(), pa.bool_()
     fields = [
         ("index", i64),
@@ -113,6 +125,8 @@ def results_schema(axis_fields: Sequence[str]) -> pa.Schema:
         ("error", s),
     ]
     meta = {b"cavlc.axes": json.dumps(list(axis_fields)).encode()}
+    if prov is not None:
+        meta[PROVENANCE_KEY] = json.dumps(prov, sort_keys=True).encode()
     return pa.schema([pa.field(n, t) for n, t in fields], metadata=meta)
 
 
@@ -124,12 +138,9 @@ def rows_to_table(rows: Sequence[Row], schema: pa.Schema) -> pa.Table:
 # --------------------------------------------------------------------------- identity
 
 
-def sweep_hash(scenario: Scenario) -> str:
-    """SHA-256 of the loaded sweep scenario (its SI document, keys sorted)."""
-    from cavlc.scenario import to_document
-
-    text = json.dumps(to_document(scenario), sort_keys=True, separators=(",", ":"), allow_nan=True)
-    return hashlib.sha256(text.encode()).hexdigest()
+#: SHA-256 of the loaded sweep scenario (its SI document, keys sorted): the one scenario hash
+#: (:func:`cavlc.outputs.summary.scenario_hash`), named as ``sweep.json`` names it.
+sweep_hash = scenario_hash
 
 
 class ResultsDir:
@@ -139,7 +150,9 @@ class ResultsDir:
         self.path = path
         self.plan = plan
         self.parts = path / "parts"
-        self.schema = results_schema(plan.axis_fields)
+        #: what is running this sweep (not part of its identity)
+        self.provenance = provenance(sweep_hash(plan.base))
+        self.schema = results_schema(plan.axis_fields, self.provenance)
         self.identity = {
             "format": FORMAT_VERSION,
             "sweep": plan.base.name,
@@ -162,6 +175,7 @@ class ResultsDir:
         holding this sweep's results without ``resume``.
         """
         meta = self.path / "sweep.json"
+        earlier: list[Any] = []
         if meta.exists():
             try:
                 found = json.loads(meta.read_text())
@@ -179,12 +193,18 @@ class ResultsDir:
                     f"{self.path}: expected an empty results directory, found results of this sweep; "
                     "pass --resume to complete them, or use another --out directory"
                 )
+            if resume and (self._part_files() or self.results_file.exists()):  # the runs whose rows it completes
+                earlier = [*found.get("earlier_provenance", [])]
+                earlier += [found["provenance"]] if "provenance" in found else []
         elif resume and self._part_files():
             raise SweepError(f"{self.path}: expected sweep.json beside the parts to resume, found none")
         self.parts.mkdir(parents=True, exist_ok=True)
         for stale in self.parts.glob(".part-*.tmp"):  # a part being written when a run was killed
             stale.unlink(missing_ok=True)
-        _atomic_write_text(meta, json.dumps(self.identity, indent=2) + "\n")
+        record = {**self.identity, "provenance": self.provenance}
+        if earlier:
+            record["earlier_provenance"] = earlier
+        _atomic_write_text(meta, json.dumps(record, indent=2) + "\n")
         files = self._part_files()
         self._next_part = 1 + max((int(_PART.match(f.name)[1]) for f in files), default=-1)  # type: ignore[index]
         if not resume:
@@ -266,6 +286,12 @@ def write_table(path: Path, table: pa.Table) -> None:
     os.replace(tmp, path)
 
 
+def read_provenance(path: Path) -> dict[str, Any] | None:
+    """The provenance in the schema metadata of a ``results.parquet`` or a part (None: none, an older file)."""
+    raw = (pq.read_schema(path).metadata or {}).get(PROVENANCE_KEY)
+    return None if raw is None else dict(json.loads(raw))
+
+
 def read_results(path: Path) -> tuple[pa.Table, list[str]]:
     """A ``results.parquet`` and its axis fields."""
     table = pq.read_table(path)
@@ -287,5 +313,5 @@ def missing(plan: SweepPlan, done: Iterable[int]) -> list[int]:
 
 
 def identity_of(scenario: Scenario) -> dict[str, Any]:
-    """The identity ``sweep.json`` records (for reports)."""
+    """The identity ``sweep.json`` records (for reports); its provenance is not part of it."""
     return {"sweep": scenario.name, "sweep_hash": sweep_hash(scenario)}

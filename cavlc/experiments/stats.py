@@ -1,4 +1,4 @@
-"""Statistics of a sweep's results: Wilson intervals, per-cell aggregates, per-variant headlines.
+"""Statistics of a sweep's results: Wilson intervals, per-cell aggregates, per-variant headlines, paired tests.
 
 Rates are over the samples that ran (error rows are counted apart, never as
 successes or failures). A rate's 95% interval is Wilson's score interval
@@ -16,10 +16,17 @@ scenario's ``max_time`` (a lower bound of its time: the run was cut there),
 so that a cell of failures is slow, not missing; a cell is *over 10 s* when
 that mean exceeds 10 s. Both the share of such cells and the share of
 samples over 10 s or failed are reported (``docs/experiments.md``).
+
+Paired comparisons: the variants of a cell meet the same initial states for
+each sample index (:mod:`cavlc.experiments.plan`), so two variants are compared
+pair by pair (:func:`paired_comparisons`): the exact McNemar test on the
+discordant pairs (:func:`mcnemar_exact_p`) and Newcombe's hybrid score interval
+for the difference of paired proportions (:func:`paired_difference_interval`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -268,3 +275,203 @@ def variant_summaries(cols: Columns, cells: Sequence[CellStats], variants: Seque
             )
         )
     return out
+
+
+# --------------------------------------------------------------------------- paired comparisons
+
+#: Significance level of the reports' paired tests.
+ALPHA = 0.05
+
+#: The outcomes compared between the variants of a sweep, pair by pair: name -> what it says of a sample.
+PAIRED_OUTCOMES: dict[str, str] = {
+    "feasible_within_wait": "feasible within the wait",
+    "completed_within_10s": "completed within 10 s",
+}
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value: the exact binomial test of ``only_a`` successes in the
+    ``only_a + only_b`` discordant pairs at probability 1/2 (``scipy.stats.binomtest``); 1 when
+    there is no discordant pair."""
+    if only_a < 0 or only_b < 0:
+        raise ValueError(f"expected counts >= 0, found only_a={only_a}, only_b={only_b}")
+    if only_a + only_b == 0:
+        return 1.0
+    from scipy.stats import binomtest  # type: ignore[import-untyped]  # lazily: scipy is heavy
+
+    return min(1.0, float(binomtest(only_a, only_a + only_b, 0.5).pvalue))
+
+
+def paired_difference_interval(
+    both: int, only_a: int, only_b: int, neither: int, z: float = Z95
+) -> tuple[float, float]:
+    """Interval of the difference of two paired proportions, ``p_A - p_B = (only_a - only_b) / n``.
+
+    Newcombe's hybrid score interval for paired data, method 10 of R. G. Newcombe, "Improved confidence
+    intervals for the difference between binomial proportions based on paired data", Statistics in
+    Medicine 17 (1998) 2635-2650 (also called the *square-and-add* interval, Fagerland, Lydersen & Laake,
+    Statistical Analysis of Contingency Tables, 2017, ch. 8). With ``e, f, g, h`` = ``both, only_a,
+    only_b, neither``, ``p1 = (e + f) / n``, ``p2 = (e + g) / n``, ``(l1, u1)`` and ``(l2, u2)`` their
+    Wilson intervals (:func:`wilson_interval`)::
+
+        L = (p1 - p2) - sqrt((p1 - l1)^2 - 2 phi (p1 - l1)(u2 - p2) + (u2 - p2)^2)
+        U = (p1 - p2) + sqrt((p2 - l2)^2 - 2 phi (p2 - l2)(u1 - p1) + (u1 - p1)^2)
+
+    where ``phi`` estimates the correlation of the pair's two outcomes: with ``A = e h - f g`` and
+    ``D = (e + f)(g + h)(e + g)(f + h)``, ``phi = (A - n/2) / sqrt(D)`` if ``A > n/2``, ``0`` if
+    ``0 <= A <= n/2``, ``A / sqrt(D)`` if ``A < 0``, and ``0`` if ``D = 0`` (Newcombe's corrected
+    ``phi``, as in the published implementations). Being built from Wilson intervals it is sensible
+    for small ``n``, stays inside [-1, 1], contains the observed difference and is not degenerate at
+    0 discordant pairs (an interval around 0) or at a margin of 0 or n; ``(-1, 1)`` when ``n = 0``.
+    """
+    counts = (both, only_a, only_b, neither)
+    if min(counts) < 0:
+        raise ValueError(f"expected counts >= 0, found {counts}")
+    n = sum(counts)
+    if n == 0:
+        return -1.0, 1.0
+    p1, p2 = (both + only_a) / n, (both + only_b) / n
+    l1, u1 = wilson_interval(both + only_a, n, z)
+    l2, u2 = wilson_interval(both + only_b, n, z)
+    d = (both + only_a) * (only_b + neither) * (both + only_b) * (only_a + neither)
+    a = both * neither - only_a * only_b
+    excess = a - n / 2 if a > n / 2 else min(a, 0)  # Newcombe's correction of the correlation
+    phi = excess / math.sqrt(d) if d else 0.0
+
+    def root(x: float, y: float) -> float:
+        return math.sqrt(max(0.0, x * x + y * y - 2.0 * phi * x * y))
+
+    theta = (only_a - only_b) / n
+    lo = theta - root(p1 - l1, u2 - p2)
+    hi = theta + root(p2 - l2, u1 - p1)
+    return max(-1.0, min(lo, theta)), min(1.0, max(hi, theta))
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """Variant A against variant B on the same initial states: the pairs (same cell, same sample) in
+    which the outcome held for both, only A, only B or neither; the difference of the shares A - B with
+    its 95% interval (:func:`paired_difference_interval`) and the exact McNemar p (:func:`mcnemar_exact_p`)."""
+
+    both: int
+    only_a: int
+    only_b: int
+    neither: int
+    lo: float
+    hi: float
+    p_value: float
+
+    @property
+    def n(self) -> int:
+        return self.both + self.only_a + self.only_b + self.neither
+
+    @property
+    def difference(self) -> float | None:
+        return (self.only_a - self.only_b) / self.n if self.n else None
+
+    def significant(self, alpha: float = ALPHA) -> bool:
+        return self.p_value < alpha
+
+    def swapped(self) -> PairedDifference:
+        """The same pairs read as B against A."""
+        return PairedDifference(self.both, self.only_b, self.only_a, self.neither, -self.hi, -self.lo, self.p_value)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "n": self.n,
+            "both": self.both,
+            "only_a": self.only_a,
+            "only_b": self.only_b,
+            "neither": self.neither,
+            "difference": self.difference,
+            "ci": [self.lo, self.hi],
+            "mcnemar_p": self.p_value,
+        }
+
+
+def paired_difference(both: int, only_a: int, only_b: int, neither: int) -> PairedDifference:
+    lo, hi = paired_difference_interval(both, only_a, only_b, neither)
+    return PairedDifference(both, only_a, only_b, neither, lo, hi, mcnemar_exact_p(only_a, only_b))
+
+
+def paired_of(pairs: Sequence[tuple[bool, bool]]) -> PairedDifference:
+    """The :class:`PairedDifference` of ``(outcome of A, outcome of B)`` pairs."""
+    both = sum(1 for a, b in pairs if a and b)
+    only_a = sum(1 for a, b in pairs if a and not b)
+    only_b = sum(1 for a, b in pairs if b and not a)
+    return paired_difference(both, only_a, only_b, len(pairs) - both - only_a - only_b)
+
+
+@dataclass(frozen=True)
+class PairComparison:
+    """One outcome, variant ``a`` against variant ``b`` (``a`` the earlier in the sweep file): over the
+    whole grid (every pair of every cell) and per cell."""
+
+    outcome: str
+    a: str
+    b: str
+    overall: PairedDifference
+    cells: dict[tuple[int, ...], PairedDifference]  # in the order cells first appear in the rows
+
+    def significant_cells(self, alpha: float = ALPHA) -> tuple[int, int]:
+        """How many cells differ at ``alpha``: with A higher, with B higher."""
+        sig = [d for d in self.cells.values() if d.significant(alpha)]
+        return sum(1 for d in sig if d.only_a > d.only_b), sum(1 for d in sig if d.only_b > d.only_a)
+
+
+@dataclass(frozen=True)
+class PairedSummary:
+    """The paired comparisons of a sweep; none where the variants of a cell do not share initial states."""
+
+    same_initial_states: bool
+    comparisons: list[PairComparison]
+
+    def between(self, outcome: str, a: str, b: str) -> PairedDifference | None:
+        """The overall comparison of ``outcome``, read as ``a`` against ``b`` (``None``: not compared)."""
+        for c in self.comparisons:
+            if c.outcome == outcome and (c.a, c.b) == (a, b):
+                return c.overall
+            if c.outcome == outcome and (c.a, c.b) == (b, a):
+                return c.overall.swapped()
+        return None
+
+
+def paired_value(cols: Columns, outcome: str, i: int) -> bool | None:
+    """Row ``i``'s value of a paired outcome (:data:`PAIRED_OUTCOMES`); ``None`` for an error row, as the
+    rates leave them out. Completion within 10 s is ``not over_10s_or_failed``, as in the headlines."""
+    if cols["error"][i] is not None:
+        return None
+    if outcome == "feasible_within_wait":
+        v = cols["feasible_within_wait"][i]
+        return None if v is None else bool(v)
+    if outcome == "completed_within_10s":
+        v = cols["over_10s_or_failed"][i]
+        return None if v is None else not bool(v)
+    raise ValueError(f"expected one of {', '.join(PAIRED_OUTCOMES)}, found {outcome!r}")
+
+
+def paired_comparisons(cols: Columns, variants: Sequence[str]) -> PairedSummary:
+    """Every pair of variants, for each of :data:`PAIRED_OUTCOMES`, paired on (cell, sample): the rows of a
+    cell's variants with the same sample index meet the same initial states when they have the same seed
+    (``sweep.paired_variants``, the default; :mod:`cavlc.experiments.plan`). A pair counts where both rows
+    ran without error. If some (cell, sample) has different seeds across its variants, nothing is paired."""
+    groups: dict[tuple[tuple[int, ...], int], dict[int, int]] = {}
+    for i, (cell, v, s) in enumerate(zip(cols["cell"], cols["variant_index"], cols["sample"], strict=True)):
+        groups.setdefault((tuple(int(x) for x in cell), int(s)), {})[int(v)] = i
+    same = all(len({cols["seed"][i] for i in rows.values()}) == 1 for rows in groups.values())
+    if not same:
+        return PairedSummary(False, [])
+    out = []
+    for outcome in PAIRED_OUTCOMES:
+        for ia, ib in itertools.combinations(range(len(variants)), 2):
+            by_cell: dict[tuple[int, ...], list[tuple[bool, bool]]] = {}
+            for (cell, _), rows in groups.items():
+                pairs = by_cell.setdefault(cell, [])
+                if ia in rows and ib in rows:
+                    a, b = paired_value(cols, outcome, rows[ia]), paired_value(cols, outcome, rows[ib])
+                    if a is not None and b is not None:
+                        pairs.append((a, b))
+            overall = paired_of([p for pairs in by_cell.values() for p in pairs])
+            cells = {cell: paired_of(pairs) for cell, pairs in by_cell.items()}
+            out.append(PairComparison(outcome, variants[ia], variants[ib], overall, cells))
+    return PairedSummary(True, out)

@@ -10,8 +10,10 @@ on the ``step`` and ``sim_time`` timelines, the static data, the events):
 Rerun splits a batch into one chunk per entity, so the cost is a handful of
 calls from Python, not one per entity. It embeds the blueprint
 (:func:`blueprint`, built apart from the logging code) and moves the file into
-place. Entity paths, colours, margins, orientation and the cost are
-documented in ``docs/recording.md``.
+place. The run's provenance (:mod:`cavlc.provenance`) is in the document of the
+run and in the recording's properties (``/__properties/provenance``). Entity
+paths, colours, margins, orientation and the cost are documented in
+``docs/recording.md``.
 
 This is the only module of cavlc that imports Rerun (and pyarrow, which Rerun
 brings), and it does so inside :meth:`Recorder.finish`, so importing it is
@@ -28,7 +30,7 @@ import functools
 import math
 import operator
 import os
-import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -36,7 +38,6 @@ import tempfile
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -46,7 +47,9 @@ from numpy.typing import NDArray
 from cavlc.core.config import ROLES, Scenario
 from cavlc.core.records import Event, RunResult, StepRecord, VehicleRow
 from cavlc.errors import CavlcError
+from cavlc.outputs.summary import run_provenance
 from cavlc.outputs.tracefile import publish
+from cavlc.provenance import markdown_code
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -62,8 +65,10 @@ RELATIVE = "/road/relative"
 PLOTS = "/plots"
 EVENTS = "/events"
 DOCS = "/docs"
-#: The document of the run: the scenario as loaded, then the versions of what ran it.
+#: The document of the run: the scenario as loaded, then the provenance (versions, commit, command).
 RUN_DOCUMENT = f"{DOCS}/run"
+#: The recording property (``RecordingStream.send_property``) holding the provenance, one component a field.
+PROVENANCE_PROPERTY = "provenance"
 
 # Colours (RGB) of the road view: the paper's Figure 2 (active green, less active grey), the TCAV orange.
 TCAV_COLOUR = (255, 140, 0)
@@ -327,7 +332,7 @@ class ViewBounds:
 def blueprint(b: ViewBounds, plots: str = "margins", timings: bool = False) -> rrb.Blueprint:
     """The viewer layout: the road in the TCAV's frame on top; below it the plots by kind (the tab
     ``plots`` in front, see ``SERIES_GROUPS``; the solve times' plot only with ``timings``) beside the
-    events and the document of the run (scenario and versions); the time panel on ``sim_time``.
+    events and the document of the run (scenario and provenance); the time panel on ``sim_time``.
 
     Every view, container and view property is one chunk of the file's blueprint, about 0.1 ms each
     (Rerun builds it in Python, then encodes it and lists it in the file's footer): the layout has no
@@ -395,22 +400,36 @@ def _plots_and_side(plots: str, timings: bool) -> tuple[rrb.Tabs, rrb.Vertical]:
                 text_log_columns=[rrb.encodings.TextLogColumn(k) for k in ("LogLevel", "Body")],
             ),
         ),
-        rrb.TextDocumentView(origin=RUN_DOCUMENT, contents=own, name="Scenario and versions"),
+        rrb.TextDocumentView(origin=RUN_DOCUMENT, contents=own, name="Scenario and provenance"),
         row_shares=[1.0, 1.0],
     )
     return rrb.Tabs(*tabs, active_tab=[g for g, _ in SERIES_GROUPS].index(plots)), side
 
 
-@functools.cache
-def versions() -> dict[str, str]:
-    """Versions of what made a recording."""
-    out = {"cavlc": "", "python": platform.python_version()}
-    for dist in ("cavlc", "numpy", "rerun-sdk", "piqp", "qpsolvers"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
+def provenance_rows(prov: dict[str, Any]) -> list[tuple[str, str]]:
+    """The provenance as ``(what, value)`` rows of the run's document: cavlc, git, python, the packages,
+    the scenario's hash, the command line."""
+    commit = prov.get("git_commit")
+    dirty = {True: " (uncommitted changes)", False: "", None: " (state unknown)"}[prov.get("git_dirty")]
+    rows = [
+        ("cavlc", str(prov.get("cavlc_version"))),
+        ("git commit", f"`{commit}`{dirty}" if commit else "none (not a source checkout)"),
+        ("python", str(prov.get("python"))),
+    ]
+    rows += [(k, v if v is not None else "not installed") for k, v in dict(prov.get("packages") or {}).items()]
+    rows.append(("scenario hash", f"`{prov.get('scenario_hash')}`"))
+    command = shlex.join(prov.get("command") or [])
+    rows.append(("command", markdown_code(command).replace("|", "\\|") if command else "none"))  # a cell: no bare |
+    return rows
+
+
+def property_values(prov: dict[str, Any]) -> dict[str, Any]:
+    """The provenance as the components of the recording property ``PROVENANCE_PROPERTY`` (``rr.AnyValues``):
+    flat (one per package, by its name), the command line as strings; a null (no git commit) is left out."""
+    values = {k: v for k, v in prov.items() if k not in ("packages", "command")}
+    values.update(dict(prov.get("packages") or {}))
+    values["command"] = list(prov.get("command") or [])
+    return values
 
 
 def default_path(scenario: Scenario) -> Path:
@@ -514,8 +533,10 @@ class Recorder:
         stream.set_log_time_enabled(False)
         stream.save(path, default_blueprint=blueprint(bounds, timings=self.timings))
         stream.send_recording_name(self.scenario.name)
+        prov = run_provenance(self.scenario)
+        stream.send_property(PROVENANCE_PROPERTY, rr.AnyValues(**property_values(prov)))
         static = _Batch(1)
-        _log_documents(static, self.scenario)
+        _log_documents(static, self.scenario, prov)
         if rec.frames:
             steps = _Batch(rec.frames, step=rec.step, sim_time=_ns(rec.t_s))
             _log_road_views(steps, static, self.scenario, rec, bounds)
@@ -732,24 +753,26 @@ def _offsets(counts: Any) -> Any:
 
 
 # ---- what is logged --------------------------------------------------------------------------------
-def _log_documents(static: _Batch, scenario: Scenario) -> None:
-    """The document of the run (``RUN_DOCUMENT``, Markdown): the scenario as loaded, the versions."""
+def _log_documents(static: _Batch, scenario: Scenario, prov: dict[str, Any] | None = None) -> None:
+    """The document of the run (``RUN_DOCUMENT``, Markdown): the scenario as loaded, the provenance."""
     import rerun as rr
 
-    static.add(RUN_DOCUMENT, rr.TextDocument.descriptor_text(), [run_document(scenario)])
+    static.add(RUN_DOCUMENT, rr.TextDocument.descriptor_text(), [run_document(scenario, prov)])
     static.add(RUN_DOCUMENT, rr.TextDocument.descriptor_media_type(), [rr.MediaType.MARKDOWN.value])
 
 
-def run_document(scenario: Scenario) -> str:
-    """The text of ``RUN_DOCUMENT``: the scenario as loaded (YAML, SI units), then a table of versions."""
-    table = "\n".join(f"| {k} | {v} |" for k, v in versions().items())
+def run_document(scenario: Scenario, prov: dict[str, Any] | None = None) -> str:
+    """The text of ``RUN_DOCUMENT``: the scenario as loaded (YAML, SI units), then a table of its
+    provenance (``prov``; by default the run's, :func:`cavlc.outputs.summary.run_provenance`)."""
+    rows = provenance_rows(run_provenance(scenario) if prov is None else prov)
+    table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     try:
         text = _cached_yaml(scenario)
     except TypeError:  # a scenario that cannot be hashed (none of cavlc's): not cached
         text = _scenario_yaml(scenario)
     return (
         f"**Scenario `{scenario.name}`**, as loaded (SI units):\n\n```yaml\n{text}```\n\n"
-        f"**Versions**:\n\n| package | version |\n| --- | --- |\n{table}\n"
+        f"**Provenance**:\n\n| what | version or value |\n| --- | --- |\n{table}\n"
     )
 
 

@@ -1,5 +1,6 @@
 """What a run reports: the per-lane-change summary, as a table or as JSON,
-and the trace metadata the independent safety check needs.
+and the trace metadata the independent safety check needs; both with the
+run's provenance (:func:`run_provenance`, :mod:`cavlc.provenance`).
 
 Pure formatting of :class:`cavlc.core.loop.RunResult`; no files, no CLI.
 """
@@ -16,14 +17,29 @@ from cavlc.core.config import ROLES
 from cavlc.core.records import RunResult
 from cavlc.core.safety import SafetyReport
 from cavlc.core.traffic import draw_speeds
+from cavlc.provenance import document_hash, provenance
 
 #: Trace metadata keys (SI) -> how to read them from / put them into a scenario.
 TRACE_META_FIELDS = ("vehicle_length_m", "vehicle_width_m", "buffer_radius_m", "lane_width_m", "l1_m", "l2_m", "step_s")
 
 
+def scenario_hash(scenario: config.Scenario) -> str:
+    """SHA-256 of the loaded scenario: :func:`cavlc.provenance.document_hash` of its SI document
+    (``cavlc.scenario.to_document``). The hash of every provenance and of a sweep's ``sweep.json``."""
+    from cavlc.scenario import to_document
+
+    return document_hash(to_document(scenario))
+
+
+def run_provenance(scenario: config.Scenario) -> dict[str, Any]:
+    """The provenance of an output of ``scenario`` (:func:`cavlc.provenance.provenance`, with its hash)."""
+    return provenance(scenario_hash(scenario))
+
+
 def trace_metadata(scenario: config.Scenario) -> dict[str, Any]:
-    """Geometry and gaps of ``scenario``: enough to check its trace alone."""
-    from cavlc import __version__
+    """Geometry and gaps of ``scenario``: enough to check its trace alone; and the run's provenance
+    (``provenance``; traces written before it have none, and need none to be checked)."""
+    from cavlc._version import __version__
 
     return {
         "scenario": scenario.name,
@@ -35,6 +51,7 @@ def trace_metadata(scenario: config.Scenario) -> dict[str, Any]:
         "l1_m": scenario.safety.l1_m,
         "l2_m": scenario.safety.l2_m,
         "step_s": scenario.timing.step_s,
+        "provenance": run_provenance(scenario),
     }
 
 
@@ -126,6 +143,7 @@ def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyRep
                 for v in safety.violations
             ],
         },
+        "provenance": run_provenance(scenario),
     }
 
 
