@@ -14,8 +14,7 @@ from typing import Any
 
 from cavlc.experiments.stats import TIME_LIMIT_S, CellStats, VariantSummary
 from cavlc.scenario.fields import FieldPathError, field_info
-
-MPS_PER_MPH = 0.44704
+from cavlc.scenario.units import MPS_PER_MPH
 
 
 def _pyplot() -> Any:

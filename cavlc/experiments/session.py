@@ -1,7 +1,9 @@
 """What ``cavlc sweep`` and ``cavlc reproduce`` do, apart from parsing options.
 
 Messages go through ``echo`` (the CLI passes ``typer.echo``), progress to
-standard error.
+standard error. The documents of a reproduction and of a sensitivity study
+(``summary.json``, ``report.md``, ``sensitivity.json``, ``sensitivity.md``)
+carry their provenance (:mod:`cavlc.provenance`), with the hash of each sweep.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from cavlc.experiments.report import (
     reproduction_summary,
     summarize_sweep,
 )
+from cavlc.experiments.results import sweep_hash
+from cavlc.provenance import provenance, with_markdown_line
 
 Echo = Callable[[str], None]
 
@@ -53,6 +57,7 @@ def sweep_and_report(
         batch_size=batch_size,
     )
     info = {"executor": run.executor, "ran": run.ran, "skipped": run.skipped, "wall_time_s": round(run.wall_time_s, 3)}
+    write_sweep_file(out, plan)
     summary = summarize_sweep(out, plan, figures=figures, run_info=info)
     skipped = f", {run.skipped} already done" if run.skipped else ""
     echo(f"ran {run.ran} sample(s){skipped} in {run.wall_time_s:.1f} s ({run.executor}); {summary.errors} error row(s)")
@@ -67,9 +72,43 @@ def sweep_and_report(
         )
     if summary.errors:
         ids = [row["id"] for row in run.results.select(["id", "error"]).to_pylist() if row["error"] is not None]
-        echo(f"  error rows: {', '.join(ids[:10])}{' ...' if len(ids) > 10 else ''} (cavlc run FILE --sample ID)")
-    echo(f"results: {out / 'results.parquet'}; summary: {out / 'summary.json'}; report: {out / 'report.md'}")
+        echo(
+            f"  error rows: {', '.join(ids[:10])}{' ...' if len(ids) > 10 else ''} "
+            f"(cavlc run {out / SWEEP_FILE} --sample ID)"
+        )
+    echo(
+        f"results: {out / 'results.parquet'}; summary: {out / 'summary.json'}; report: {out / 'report.md'}; "
+        f"the sweep as run: {out / SWEEP_FILE}"
+    )
     return summary
+
+
+#: The sweep as it ran, in its results directory: ``cavlc run DIR/sweep.yaml --sample ID`` replays a sample.
+SWEEP_FILE = "sweep.yaml"
+
+
+def write_sweep_file(out: Path, plan: SweepPlan) -> Path:
+    """Write ``out/sweep.yaml``: the sweep exactly as it ran (readings, presets, ``--set`` and ``--quick``
+    applied; SI units), which loads back to the same sweep (the same hash as ``sweep.json``'s), so that a
+    sample ID of ``results.parquet`` names the same sample in it."""
+    from cavlc.outputs.tracefile import atomic_write_bytes
+    from cavlc.scenario import to_document
+    from cavlc.scenario.yamlsource import dump_yaml
+
+    head = (
+        f"# The sweep {plan.base.name!r} as cavlc ran it into this directory (SI units; the readings, preset,\n"
+        "# overrides and --quick it ran under applied); its hash is sweep.json's sweep_hash "
+        f"{sweep_hash(plan.base)[:12]}.\n"
+        f"# Replay one sample of results.parquet: cavlc run {SWEEP_FILE} --sample ID\n"
+    )
+    path = out / SWEEP_FILE
+    atomic_write_bytes(path, (head + dump_yaml(to_document(plan.base, speed_units=True))).encode())
+    return path
+
+
+def _provenance_of(sweeps: Mapping[str, SweepSummary]) -> dict[str, Any]:
+    """The provenance of a document made of ``sweeps``: the hash of each sweep, by its name."""
+    return provenance({name: sweep_hash(s.plan.base) for name, s in sweeps.items()})
 
 
 def _reproduction_doc(
@@ -134,15 +173,19 @@ def sensitivity(
             )
     doc = study.document(rows, preset=preset_name, chosen=dict(chosen), quick=quick_run)
     doc["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    doc["provenance"] = _provenance_of(base)
     (out / "sensitivity.json").write_text(json.dumps(doc, indent=2) + "\n")
     title = f"cavlc reproduce --sensitivity{' --quick' if quick_run else ''} (baseline: {preset_name or 'shipped'})"
     figures = study.figure(out, rows, title=title)
     (out / "sensitivity.md").write_text(
-        f"# Sensitivity of the headline numbers to the readings\n\n{title}; one reading at a time away from the "
-        "baseline, the others as in it. Shares of samples; in brackets the change from the baseline.\n\n"
-        + study.table(rows)
-        + "\n"
-        + "".join(f"![{p.stem}]({p.name})\n" for p in figures if p.suffix == ".png")
+        with_markdown_line(
+            f"# Sensitivity of the headline numbers to the readings\n\n{title}; one reading at a time away from "
+            "the baseline, the others as in it. Shares of samples; in brackets the change from the baseline.\n\n"
+            + study.table(rows)
+            + "\n"
+            + "".join(f"![{p.stem}]({p.name})\n" for p in figures if p.suffix == ".png"),
+            doc["provenance"],
+        )
     )
     run.echo(f"sensitivity: {len(rows) - 1} choice(s) in {doc['wall_time_s']:.1f} s: {out / 'sensitivity.md'}")
     return doc
@@ -175,9 +218,11 @@ def reproduce(
     wall = time.perf_counter() - t0
     doc = _reproduction_doc(dict(summaries), quick_run, chosen, preset_name)
     doc["wall_time_s"] = round(wall, 3)
+    doc["provenance"] = _provenance_of(dict(summaries))
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
-    (out / "report.md").write_text(reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall))
+    report = reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall)
+    (out / "report.md").write_text(with_markdown_line(report, doc["provenance"]))
     echo = run.echo
     echo(f"reproduction ({'quick' if quick_run else 'full'}) in {wall:.1f} s: {out / 'report.md'}")
     for key in ("feasibility", "bilane_share_over_10s", "location_share_within_10s"):

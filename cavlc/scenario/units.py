@@ -11,9 +11,12 @@ import math
 import re
 
 #: Factor to SI of every accepted unit, by kind of quantity.
+#: One mile per hour in m/s (exactly: 1609.344 m / 3600 s).
+MPS_PER_MPH = 0.44704
+
 UNITS: dict[str, dict[str, float]] = {
     "length": {"m": 1.0, "km": 1000.0, "cm": 0.01, "ft": 0.3048, "mi": 1609.344},
-    "speed": {"m/s": 1.0, "km/h": 1 / 3.6, "kph": 1 / 3.6, "mph": 0.44704, "ft/s": 0.3048},
+    "speed": {"m/s": 1.0, "km/h": 1 / 3.6, "kph": 1 / 3.6, "mph": MPS_PER_MPH, "ft/s": 0.3048},
     "duration": {"s": 1.0, "ms": 0.001, "min": 60.0, "h": 3600.0},
     "acceleration": {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "ft/s^2": 0.3048, "g": 9.80665},
     "jerk": {"m/s^3": 1.0, "m/s3": 1.0, "m/s³": 1.0, "ft/s^3": 0.3048},
