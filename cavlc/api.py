@@ -12,12 +12,12 @@ use, so that ``import cavlc`` stays light.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cavlc.errors import CavlcError
+from cavlc.errors import CavlcError, ScenarioError
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -30,33 +30,59 @@ if TYPE_CHECKING:
 def load_scenario(
     source: str | Path,
     *,
+    overrides: Mapping[str, Any] | Sequence[tuple[str, Any]] = (),
     preset: str | None = None,
     sample: str | None = None,
 ) -> Scenario:
     """A checked scenario (frozen dataclasses, SI units) from ``source``.
 
     ``source``: a path to a YAML file; the name of a shipped scenario (``"bilane"``; ``cavlc scenarios``
-    lists them); or YAML text (a string with a newline or a colon that names no file). ``preset``:
-    answer the model's readings as that preset does (``cavlc readings``). ``sample``: one sample of a
-    sweep file by its ID (``"c3-5.v1.s07"``), the scenario of that run.
+    lists them); or YAML text (a string with a newline or a colon that names no file). ``overrides``:
+    fields to change before the checks, by YAML path, as ``cavlc run --set PATH=VALUE`` does
+    (``{"traffic.speed_mean": "75 mph", "lane_changes[0].target_lane": 2}``): a value is checked as the
+    file's would be (units, schema, rules) and a problem with it names the override. ``preset``: answer
+    the model's readings as that preset does (``cavlc readings``); an override wins over the preset where
+    both set a field. ``sample``: one sample of a sweep file by its ID (``"c3-5.v1.s07"``), the scenario
+    of that run.
 
     Raises :class:`cavlc.ScenarioError` (its ``diagnostics`` name file, line, field, what was expected
     and what was found) for bad input, and :class:`cavlc.CavlcError` for an unknown preset or sample.
     """
-    from cavlc.scenario.loader import load_scenario as load_file
-    from cavlc.scenario.loader import load_source
+    from cavlc.scenario.loader import apply_overrides, load_source
     from cavlc.scenario.shipped import resolve
-    from cavlc.scenario.yamlsource import parse_source
+    from cavlc.scenario.yamlsource import parse_source, read_source
 
+    pairs = list(overrides.items()) if isinstance(overrides, Mapping) else [tuple(p) for p in overrides]
     if isinstance(source, str) and ("\n" in source or (":" in source and not _is_file(source))):
-        scenario = load_source(parse_source(source.encode("utf-8"), "<text>"))
+        raw = parse_source(source.encode("utf-8"), "<text>")
     else:
-        scenario = load_file(resolve(Path(source)))
+        raw = read_source(resolve(Path(source)))
+    patched, problems = apply_overrides(raw, pairs)
+    try:
+        scenario = load_source(patched)
+    except ScenarioError as exc:
+        raise ScenarioError([*problems, *exc.diagnostics]) from None
+    if problems:
+        raise ScenarioError(problems)
     if preset is not None:
-        scenario = with_preset(scenario, preset)
+        scenario = _keep_overrides(with_preset(scenario, preset), scenario, [str(p) for p, _ in pairs])
     if sample is not None:
         scenario = sample_of(scenario, sample)
     return scenario
+
+
+def _keep_overrides(target: Scenario, loaded: Scenario, paths: Sequence[str]) -> Scenario:
+    """``target`` with each field an override set taken back from ``loaded`` (where it was checked): an
+    override wins over a preset."""
+    from cavlc.scenario.fields import get_path, set_path
+    from cavlc.scenario.loader import override_field_path
+
+    for path in paths:
+        field = override_field_path(path)
+        values = get_path(loaded, field) if field is not None else []
+        if len(values) == 1:
+            target, _ = set_path(target, field, values[0])  # type: ignore[arg-type]
+    return target
 
 
 def _is_file(name: str) -> bool:

@@ -4,8 +4,19 @@ Start-up is kept light: ``cavlc --help``, ``cavlc validate`` and
 ``cavlc schema`` import neither numpy nor the solvers nor Rerun; commands
 that need them import them inside their bodies.
 
-Exit codes: 0 success, 1 a finding (for example a safety violation), 2 bad
-input (every problem printed as ``file:line:column: error: ...``).
+Exit codes, of every command:
+
+- 0: success (a lane change that failed is a result, not an error);
+- 1: a finding: the independent safety check found a violation (``run``,
+  ``check``), or ``calibrate`` could not bracket a target;
+- 2: bad input: a file, an option or a ``--set`` override that is not
+  valid, every problem printed on stderr as ``file:line:column: error: ...``
+  (or ``--set PATH: error: ...``), never a traceback;
+- 130: interrupted (Ctrl-C); a sweep keeps its finished parts.
+
+Under ``--json`` stdout holds one JSON document and nothing else; the exit
+codes are the same (bad input leaves stdout empty, but for ``validate``,
+whose report the diagnostics are).
 """
 
 from __future__ import annotations
@@ -14,26 +25,123 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from typer.core import TyperCommand
 
-from cavlc.errors import CavlcError, ScenarioError
+from cavlc.errors import CavlcError, Diagnostic, ScenarioError
 
 if TYPE_CHECKING:
     from cavlc.core.config import Scenario
 
+EXIT_FINDING = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+class _PlainCommand(TyperCommand):
+    """A command whose help is plain text: an argument is shown by its name alone (``SCENARIO``, ``[SWEEP]``,
+    ``FILE...``), where typer adds braces and a type (``{SCENARIO}``, ``SCENARIO <path>``); the docstrings'
+    reStructuredText literals (double backticks) are shown in single quotes."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        if kwargs.get("help"):
+            kwargs["help"] = _plain(kwargs["help"])
+        super().__init__(*args, **kwargs)
+
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if param.param_type_name == "argument":
+                pieces.append(_argument_name(param) if param.required else f"[{_argument_name(param)}]")
+            else:
+                pieces.extend(param.get_usage_pieces(ctx))
+        return pieces
+
+    def format_options(self, ctx: Any, formatter: Any) -> None:
+        arguments, options = [], []
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is None:
+                continue
+            if param.param_type_name == "argument":
+                arguments.append((_argument_name(param), record[1]))
+            else:
+                options.append(record)
+        for title, rows in (("Arguments", arguments), ("Options", options)):
+            if rows:
+                with formatter.section(title):
+                    formatter.write_dl(rows)
+
+
+def _plain(text: str) -> str:
+    """Help text without reStructuredText markup: ````x```` becomes ``'x'``."""
+    import re
+
+    return re.sub(r"``(.+?)``", r"'\1'", text)
+
+
+def _argument_name(param: Any) -> str:
+    name = str(param.metavar or (param.name or "").upper())
+    return name + "..." if param.nargs != 1 and not name.endswith("...") else name
+
+
 app = typer.Typer(
     name="cavlc",
     help="Cooperative CAV lane change in mixed traffic (Du et al., TRB 2021): scenarios, closed-loop MPC, "
-    "recordings and experiments.",
+    "recordings and experiments.\n\n"
+    "Exit codes: 0 success, 1 a finding (a safety violation; calibrate not bracketing a target), "
+    "2 bad input, 130 interrupted.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
 )
 
-EXIT_BAD_INPUT = 2
+
+def _print_version(value: bool) -> None:
+    if value:
+        from cavlc._version import __version__
+
+        typer.echo(f"cavlc {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _cavlc(
+    version: Annotated[
+        bool,
+        typer.Option("--version", help="Print the version and exit.", is_eager=True, callback=_print_version),
+    ] = False,
+) -> None:
+    """Cooperative CAV lane change in mixed traffic (Du et al., TRB 2021): scenarios, closed-loop MPC,
+    recordings and experiments.
+
+    Exit codes: 0 success, 1 a finding (a safety violation; calibrate not bracketing a target),
+    2 bad input, 130 interrupted.
+    """
+    _show_scenario_warnings()
+
+
+def _show_scenario_warnings() -> None:
+    """A :class:`~cavlc.errors.ScenarioWarning` is printed on stderr as its one line
+    (``file:line:column: warning: ...``), each time; other warnings as Python shows them."""
+    import warnings
+
+    from cavlc.errors import ScenarioWarning
+
+    shown = warnings.showwarning
+
+    def show(message: Any, category: Any, *args: Any, **kwargs: Any) -> None:
+        if issubclass(category, ScenarioWarning):
+            typer.echo(str(message), err=True)
+        else:
+            shown(message, category, *args, **kwargs)
+
+    warnings.showwarning = show
+    warnings.simplefilter("always", ScenarioWarning)
+
 
 PresetOption = Annotated[
     str | None,
@@ -41,58 +149,176 @@ PresetOption = Annotated[
         "--preset",
         help="Answer the model's readings (traffic, drivers, far rows, ...) as this preset does; "
         "'cavlc readings' lists them.",
+        metavar="NAME",
+    ),
+]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override a field of the scenario by its YAML path, e.g. --set traffic.speed_mean='75 mph' or "
+        "--set lane_changes[0].target_lane=2; checked as the file is (units, schema, rules). Repeatable.",
+        metavar="PATH=VALUE",
+        show_default=False,
     ),
 ]
 
 
-def _summary(path: str) -> str:
-    from cavlc.scenario import load_scenario
+@contextmanager
+def _bad_input() -> Iterator[None]:
+    """A :class:`CavlcError` raised inside exits 2, its problems printed on stderr (the console script's
+    :func:`main` does the same, but a caller of ``app`` such as typer's test runner bypasses it)."""
+    try:
+        yield
+    except ScenarioError as exc:
+        for d in exc.diagnostics:
+            typer.echo(d.format(), err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
+    except CavlcError as exc:
+        text = str(exc)
+        typer.echo(text if "error:" in text else f"error: {text}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from None
 
-    s = load_scenario(path)
-    lanes = " -> ".join(str(x) for x in [s.cav.lane, *(lc.target_lane for lc in s.lane_changes)])
-    active = sum(1 for lc in s.lane_changes for c in lc.chdvs if c.cooperation == "active")
-    total = sum(len(lc.chdvs) for lc in s.lane_changes)
-    text = (
-        f"{path}: ok: scenario {s.name!r}, {len(s.lane_changes)} lane change(s) (lanes {lanes}), "
-        f"{active}/{total} CHDVs active, tau {s.timing.step_s:g} s, Np {s.timing.prediction_horizon}, "
-        f"Nc {s.timing.control_horizon}, solver {s.solver.backend}"
-    )
+
+def _split_sets(items: list[str] | None) -> tuple[list[tuple[str, str]], list[Diagnostic]]:
+    """``--set`` items as ``(PATH, VALUE)`` pairs, and the problems of those without a ``=``."""
+    from cavlc.scenario.loader import split_override
+
+    pairs: list[tuple[str, str]] = []
+    problems: list[Diagnostic] = []
+    for item in items or []:
+        try:
+            pairs.append(split_override(item))
+        except ScenarioError as exc:
+            problems.extend(exc.diagnostics)
+    return pairs, problems
+
+
+def _load(path: Path, sets: list[str] | None = None, *, preset: str | None = None) -> Scenario:
+    """The scenario of ``path`` (or of a shipped scenario by name) with the ``--set`` overrides and the
+    ``--preset``, through the API (:func:`cavlc.api.load_scenario`); raises :class:`ScenarioError` with every
+    problem, :class:`CavlcError` for an unknown preset."""
+    import dataclasses
+
+    from cavlc import api
+
+    overrides, problems = _split_sets(sets)
+    if problems:
+        raise ScenarioError([dataclasses.replace(d, file=str(path)) for d in problems])
+    return api.load_scenario(path, overrides=overrides, preset=preset)
+
+
+def _summary_fields(s: Scenario) -> dict[str, Any]:
+    """What ``validate`` says of a valid scenario, as JSON-ready data."""
+    sweep: dict[str, Any] | None = None
     if s.sweep is not None:
         cells = 1
         for axis in s.sweep.axes:
             cells *= len(axis.values)
-        shape = " x ".join(str(len(a.values)) for a in s.sweep.axes) or "1"
-        runs = cells * len(s.sweep.variants) * s.sweep.samples
+        sweep = {
+            "grid": {axis.field: len(axis.values) for axis in s.sweep.axes},
+            "cells": cells,
+            "variants": [v.name for v in s.sweep.variants],
+            "samples_per_cell": s.sweep.samples,
+            "runs": cells * len(s.sweep.variants) * s.sweep.samples,
+        }
+    return {
+        "name": s.name,
+        "lane_changes": len(s.lane_changes),
+        "lanes": [s.cav.lane, *(lc.target_lane for lc in s.lane_changes)],
+        "chdvs_active": sum(1 for lc in s.lane_changes for c in lc.chdvs if c.cooperation == "active"),
+        "chdvs": sum(len(lc.chdvs) for lc in s.lane_changes),
+        "step_s": s.timing.step_s,
+        "prediction_horizon": s.timing.prediction_horizon,
+        "control_horizon": s.timing.control_horizon,
+        "solver": s.solver.backend,
+        "sweep": sweep,
+    }
+
+
+def _summary_text(path: str, f: dict[str, Any]) -> str:
+    lanes = " -> ".join(str(x) for x in f["lanes"])
+    text = (
+        f"{path}: ok: scenario {f['name']!r}, {f['lane_changes']} lane change(s) (lanes {lanes}), "
+        f"{f['chdvs_active']}/{f['chdvs']} CHDVs active, tau {f['step_s']:g} s, Np {f['prediction_horizon']}, "
+        f"Nc {f['control_horizon']}, solver {f['solver']}"
+    )
+    sweep = f["sweep"]
+    if sweep is not None:
+        shape = " x ".join(str(n) for n in sweep["grid"].values()) or "1"
         text += (
-            f"; sweep: grid {shape}, {len(s.sweep.variants)} variant(s), {s.sweep.samples} sample(s) per cell"
-            f" = {runs} runs"
+            f"; sweep: grid {shape}, {len(sweep['variants'])} variant(s), {sweep['samples_per_cell']} sample(s) "
+            f"per cell = {sweep['runs']} runs"
         )
     return text
 
 
-@app.command()
+def _summary(path: str) -> str:
+    return _summary_text(path, _summary_fields(_load(Path(path))))
+
+
+def _diagnostic_dict(d: Diagnostic) -> dict[str, Any]:
+    """A diagnostic as JSON: an override's (``--set``) has no line and column but names the override."""
+    from cavlc.scenario.loader import OverrideDiagnostic
+
+    override = d.override if isinstance(d, OverrideDiagnostic) else None
+    return {
+        "file": d.file,
+        "line": d.line if override is None else None,
+        "column": d.column if override is None else None,
+        "override": override,
+        "path": d.path,
+        "expected": d.expected,
+        "found": d.found,
+        "hint": d.hint,
+        "message": d.format(),
+    }
+
+
+@app.command(cls=_PlainCommand)
 def validate(
     files: Annotated[
         list[Path],
-        typer.Argument(help="Scenario or sweep files (YAML), or names of shipped scenarios.", show_default=False),
+        typer.Argument(
+            metavar="FILE...", help="Scenario or sweep files (YAML), or names of shipped scenarios.", show_default=False
+        ),
     ],
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document: per file, its summary or its problems.")
+    ] = False,
+    sets: SetOption = None,
 ) -> None:
-    """Check scenario files against the schema and the semantic rules; report every error at once."""
+    """Check scenario files against the schema and the semantic rules; report every problem at once.
+
+    Exit code 0 when every file is valid, 2 otherwise.
+    """
+    import json
+
     from cavlc.scenario.shipped import resolve
 
     failed = False
-    for path in map(resolve, files):
+    reports: list[dict[str, Any]] = []
+    for given in files:
+        path = resolve(given)
         try:
-            typer.echo(_summary(str(path)))
+            fields = _summary_fields(_load(path, sets))
         except ScenarioError as exc:
             failed = True
-            for d in exc.diagnostics:
-                typer.echo(d.format(), err=True)
+            reports.append({"file": str(path), "ok": False, "problems": [_diagnostic_dict(d) for d in exc.diagnostics]})
+            if not as_json:
+                for d in exc.diagnostics:
+                    typer.echo(d.format(), err=True)
+            continue
+        reports.append({"file": str(path), "ok": True, "scenario": fields})
+        if not as_json:
+            typer.echo(_summary_text(str(path), fields))
+    if as_json:
+        typer.echo(json.dumps({"ok": not failed, "files": reports}, indent=2))
     if failed:
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def run(
     scenario_file: Annotated[
         Path, typer.Argument(metavar="SCENARIO", help="A scenario file (YAML), or the name of a shipped scenario.")
@@ -121,18 +347,19 @@ def run(
         ),
     ] = False,
     preset: PresetOption = None,
+    sets: SetOption = None,
 ) -> None:
     """Run the closed-loop cooperative MPC on a scenario and print a summary per lane change.
 
     Every step is recorded to a Rerun file (``rerun recordings/<name>.rrd`` shows it) unless --no-record;
     with --timings it also holds the QP solve times, and then differs from run to run.
 
-    Exit code 0 when the run completed (a failed lane change is a result), 2 for bad input.
+    Exit code 0 when the run completed and its safety check passed (a failed lane change is a result),
+    1 when the safety check found a violation, 2 for bad input.
     """
     import json
 
     from cavlc.outputs.tracefile import trace_format
-    from cavlc.scenario import load_scenario
     from cavlc.scenario.shipped import resolve
 
     scenario_file = resolve(scenario_file)
@@ -144,57 +371,39 @@ def run(
     if out is not None and out.suffix.lower() != ".rrd":
         typer.echo(f"error: --out: expected a file name ending in .rrd, found {out.suffix or 'none'!r}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT)
-    try:
-        scenario = load_scenario(scenario_file)
+    with _bad_input():
+        scenario = _load(scenario_file, sets, preset=preset)
         _runnable(scenario, scenario_file)
-    except ScenarioError as exc:
-        for d in exc.diagnostics:
-            typer.echo(d.format(), err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
-    scenario = _with_preset(scenario, preset)
     if sample is not None:
         scenario = _sample_of(scenario, sample)
 
-    from cavlc.core.loop import run_scenario
-    from cavlc.core.safety import check_trace
-    from cavlc.outputs.summary import summary_dict, summary_table, trace_metadata
+    from cavlc import api
+    from cavlc.outputs.summary import summary_table, trace_metadata
 
-    recorder = None
+    record: Path | None = None
     if not no_record:
-        from cavlc.outputs.recording import Recorder, default_path
+        from cavlc.outputs.recording import default_path
 
-        recorder = Recorder(scenario, out if out is not None else default_path(scenario), timings=timings)
-    result = run_scenario(scenario, recorder)
-    recorded = recorder.finish(result) if recorder is not None else None
-    columns = result.trace_columns()
-    safety = check_trace(columns, scenario)
+        record = out if out is not None else default_path(scenario)
+    with _bad_input():
+        outcome = api.run(scenario, record=record, timings=timings)
     if trace is not None:
         from cavlc.outputs.tracefile import write_trace
 
+        columns = outcome.result.trace_columns()
         write_trace(trace, {k: v.tolist() for k, v in columns.items()}, trace_metadata(scenario))
-    summary = summary_dict(scenario, result, safety)
+    summary = outcome.summary()
     typer.echo(json.dumps(summary, indent=2) if as_json else summary_table(summary))
+    recorded = outcome.recording
     if recorded is not None:  # on stderr under --json, so that stdout stays JSON
         typer.echo(f"recording: {recorded} (view it with 'rerun {recorded}')", err=as_json)
         if spawn:
             from cavlc.outputs.recording import spawn_viewer
 
             typer.echo(spawn_viewer(recorded), err=as_json)
-
-
-def _with_preset(scenario: Scenario, name: str | None) -> Scenario:
-    """``scenario`` with the model readings (those of every sweep) of preset ``name``; exit 2 if unknown."""
-    if name is None:
-        return scenario
-    from cavlc.experiments.plan import SweepError
-    from cavlc.experiments.readings import apply_readings
-    from cavlc.experiments.readings import preset as find_preset
-
-    try:
-        return apply_readings(scenario, None, dict(find_preset(name).choices))
-    except SweepError as exc:
-        typer.echo(f"error: --preset: {exc}", err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
+    if not outcome.safety.ok:
+        typer.echo(f"safety check: {outcome.safety.summary()} (exit {EXIT_FINDING})", err=True)
+        raise typer.Exit(EXIT_FINDING)
 
 
 def _sample_of(scenario: Scenario, sample_id: str) -> Scenario:
@@ -215,51 +424,68 @@ def _sample_of(scenario: Scenario, sample_id: str) -> Scenario:
     return sample_scenario(plan, spec)
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def check(
     trace: Annotated[Path, typer.Argument(metavar="TRACE", help="A trace written by 'cavlc run --trace'.")],
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON document: the verdict and every violation.")
+    ] = False,
 ) -> None:
     """Independent safety check of a trace: overlaps, buffer-circle contacts, hard gaps.
 
     Exit code 0 when safe, 1 on a violation, 2 for a file that is not a trace.
     """
-    from cavlc.outputs.tracefile import TraceFileError, read_trace
+    import json
 
-    columns, meta = read_trace(trace)
     from cavlc.core.records import TRACE_COLUMNS
     from cavlc.core.safety import check_trace
     from cavlc.outputs.summary import scenario_from_metadata
+    from cavlc.outputs.tracefile import TraceFileError, read_trace
 
-    missing = [c for c in TRACE_COLUMNS if c not in columns]
-    if missing:
-        raise TraceFileError(f"{trace}: expected the trace columns {', '.join(missing)}, found none of that name")
-    try:
-        geometry = scenario_from_metadata(meta)
-    except KeyError as exc:
-        raise TraceFileError(f"{trace}: expected trace metadata {exc.args[0]}, found it missing") from None
+    with _bad_input():
+        columns, meta = read_trace(trace)
+        missing = [c for c in TRACE_COLUMNS if c not in columns]
+        if missing:
+            raise TraceFileError(f"{trace}: expected the trace columns {', '.join(missing)}, found none of that name")
+        try:
+            geometry = scenario_from_metadata(meta)
+        except KeyError as exc:
+            raise TraceFileError(f"{trace}: expected trace metadata {exc.args[0]}, found it missing") from None
     report = check_trace(columns, geometry)
-    typer.echo(f"{trace}: {report.summary()}")
-    for v in report.violations[:50]:
-        typer.echo(
-            f"  step {v.step} (t = {v.t:.2f} s): {v.kind} {v.vehicles[0]} / {v.vehicles[1]}: "
-            f"{v.value:.3f} m against {v.limit:.3f} m"
-        )
-    if len(report.violations) > 50:
-        typer.echo(f"  ... and {len(report.violations) - 50} more")
+    if as_json:
+        doc = {
+            "trace": str(trace),
+            "ok": report.ok,
+            "summary": report.summary(),
+            "violations": [
+                {"step": v.step, "t_s": v.t, "kind": v.kind, "vehicles": list(v.vehicles), "value_m": v.value,
+                 "limit_m": v.limit}
+                for v in report.violations
+            ],
+        }  # fmt: skip
+        typer.echo(json.dumps(doc, indent=2))
+    else:
+        typer.echo(f"{trace}: {report.summary()}")
+        for v in report.violations[:50]:
+            typer.echo(
+                f"  step {v.step} (t = {v.t:.2f} s): {v.kind} {v.vehicles[0]} / {v.vehicles[1]}: "
+                f"{v.value:.3f} m against {v.limit:.3f} m"
+            )
+        if len(report.violations) > 50:
+            typer.echo(f"  ... and {len(report.violations) - 50} more")
     if not report.ok:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FINDING)
 
 
-def _load_sweep(sweep_file: Path) -> Scenario:
-    """A sweep file's scenario (or a shipped one's, by name); exit 2 on bad input or a file without a sweep
-    section."""
+def _load_sweep(sweep_file: Path, sets: list[str] | None = None, preset: str | None = None) -> Scenario:
+    """A sweep file's scenario (or a shipped one's, by name) with the ``--set`` overrides and the preset;
+    exit 2 on bad input or a file without a sweep section."""
     from cavlc.experiments.plan import plan_sweep
-    from cavlc.scenario import load_scenario
     from cavlc.scenario.shipped import resolve
 
     sweep_file = resolve(sweep_file)
-    with _sweep_errors(where=sweep_file):
-        scenario = load_scenario(sweep_file)
+    with _bad_input(), _sweep_errors(where=sweep_file):
+        scenario = _load(sweep_file, sets, preset=preset)
         _runnable(scenario, sweep_file)
         plan_sweep(scenario)
     return scenario
@@ -287,7 +513,7 @@ SchedulerOption = Annotated[
 ResumeOption = Annotated[bool, typer.Option("--resume", help="Skip the samples already in the output directory.")]
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def sweep(
     sweep_file: Annotated[
         Path,
@@ -302,6 +528,7 @@ def sweep(
     ] = None,
     resume: ResumeOption = False,
     preset: PresetOption = None,
+    sets: SetOption = None,
 ) -> None:
     """Run a Monte Carlo sweep: results.parquet, summary.json, figures and report.md in DIR.
 
@@ -311,7 +538,7 @@ def sweep(
     from cavlc.experiments.plan import plan_sweep
     from cavlc.experiments.session import sweep_and_report
 
-    scenario = _with_preset(_load_sweep(sweep_file), preset)
+    scenario = _load_sweep(sweep_file, sets, preset)
     plan = plan_sweep(scenario)
     out = out or Path("results") / scenario.name
     with _sweep_errors(out):
@@ -340,7 +567,7 @@ def _sweep_errors(out: Path | None = None, where: Path | None = None) -> Iterato
         raise typer.Exit(130) from None
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def reproduce(
     quick: Annotated[bool, typer.Option("--quick", help="A reduced grid and sample count (under a minute).")] = False,
     out: Annotated[Path, typer.Option("--out", help="Output directory.", metavar="DIR")] = Path("results/reproduce"),
@@ -390,7 +617,7 @@ def reproduce(
             run_reproduction(out, where, run, quick_run=quick, chosen=chosen, preset_name=preset)
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def readings() -> None:
     """List the readings of the paper a reproduction depends on, their choices, and the presets."""
     from cavlc.experiments.readings import DEFAULT_PRESET, PRESETS, READINGS
@@ -407,7 +634,7 @@ def readings() -> None:
             typer.echo(f"  {name} = {choice}")
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def calibrate(
     sweep_file: Annotated[
         Path | None,
@@ -464,7 +691,7 @@ def calibrate(
     )
 
 
-@app.command("scenarios")
+@app.command("scenarios", cls=_PlainCommand)
 def list_scenarios(
     copy: Annotated[
         Path | None,
@@ -494,7 +721,7 @@ def list_scenarios(
     typer.echo(f"(in {shipped()[0].parent if shipped() else '?'})")
 
 
-@app.command()
+@app.command(cls=_PlainCommand)
 def schema() -> None:
     """Print the scenario JSON Schema (draft 2020-12)."""
     from cavlc.scenario.schema import schema_text

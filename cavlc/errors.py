@@ -41,8 +41,16 @@ class CavlcError(Exception):
 
 
 class ScenarioError(CavlcError):
-    """A scenario file is not valid; ``diagnostics`` lists every problem."""
+    """A scenario file is not valid; ``diagnostics`` lists every problem, in the order of the file's lines
+    (file by file, in the order they first appear; problems of the command line's overrides, line 0, first)."""
 
     def __init__(self, diagnostics: list[Diagnostic] | tuple[Diagnostic, ...]) -> None:
-        self.diagnostics = tuple(diagnostics)
+        files = {d.file: i for i, d in reversed(list(enumerate(diagnostics)))}
+        self.diagnostics = tuple(sorted(diagnostics, key=lambda d: (files[d.file], d.line, d.column)))
         super().__init__("\n".join(d.format() for d in self.diagnostics))
+
+
+class ScenarioWarning(UserWarning):
+    """Something in a valid scenario file that may not mean what its author meant (a bare number in a
+    speed field, read in m/s). Its message is ``file:line:column: warning: field: ...``; the command line
+    prints it on stderr, a script sees it through :mod:`warnings`."""

@@ -21,6 +21,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -32,6 +33,10 @@ from cavlc.scenario import load_source, solver_options, to_document
 from cavlc.scenario.schema import schema
 from cavlc.scenario.units import UNITS
 from cavlc.scenario.yamlsource import Source, parse_source
+
+#: Documents here are written in SI numbers (to_document), bare speeds included: the warning a user
+#: gets for a bare speed (tests/test_cli_honesty.py) is not what these tests are about.
+pytestmark = pytest.mark.filterwarnings("ignore::cavlc.errors.ScenarioWarning")
 
 VALIDATOR = Draft202012Validator(schema())
 SOLVER_OPTIONS = solver_options()
@@ -505,7 +510,10 @@ def mutate(draw: st.DrawFn, doc: dict[str, Any], meta: Meta) -> Mutation | None:
         candidates += [
             p for p in nodes(doc) if p[-1] == "target_lane" or (p[:2] == ("sweep", "variants") and p[-1] == "name")
         ]
-        path = draw(st.sampled_from([p for p in candidates if exists(doc, p)]))
+        present = [p for p in candidates if exists(doc, p)]
+        if not present:  # an earlier mutation removed them all
+            return None
+        path = draw(st.sampled_from(present))
         del get(doc, path[:-1])[path[-1]]
         return Mutation(f"remove_required {path}", True)
     if kind == "below_minimum":

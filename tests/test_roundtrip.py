@@ -17,6 +17,10 @@ from cavlc.scenario.schema import schema
 from cavlc.scenario.units import kind_of_field, to_si
 from cavlc.scenario.yamlsource import dump_yaml, parse_source
 
+#: Documents here are written in SI numbers (to_document), bare speeds included: the warning a user
+#: gets for a bare speed (tests/test_cli_honesty.py) is not what these tests are about.
+pytestmark = pytest.mark.filterwarnings("ignore::cavlc.errors.ScenarioWarning")
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.yaml"))
 

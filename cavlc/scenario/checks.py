@@ -136,8 +136,9 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
 
 def _check_vehicles(s: config.Scenario, bad: Any) -> None:
     lanes = s.road.lanes
+    lanes_hint = f"road.lanes is {lanes}, so the lanes are 0 to {lanes - 1}; raise road.lanes for more"
     if not 0 <= s.cav.lane < lanes:
-        bad(("cav", "lane"), f"a lane from 0 to {lanes - 1}", str(s.cav.lane))
+        bad(("cav", "lane"), f"a lane from 0 to {lanes - 1}", str(s.cav.lane), lanes_hint)
     if s.cav.speed_mps is not None and not s.cav.speed_mps > 0:
         bad(("cav", "speed"), "a positive speed", f"{s.cav.speed_mps:g} m/s")
     ids: dict[str, Path_] = {s.cav.id: ("cav", "id")}
@@ -146,7 +147,7 @@ def _check_vehicles(s: config.Scenario, bad: Any) -> None:
     for k, lc in enumerate(s.lane_changes):
         base: Path_ = ("lane_changes", k)
         if not 0 <= lc.target_lane < lanes:
-            bad((*base, "target_lane"), f"a lane from 0 to {lanes - 1}", str(lc.target_lane))
+            bad((*base, "target_lane"), f"a lane from 0 to {lanes - 1}", str(lc.target_lane), lanes_hint)
         elif abs(lc.target_lane - lane) != 1:
             bad((*base, "target_lane"), f"a lane adjacent to lane {lane}, where the TCAV is then", str(lc.target_lane))
         lane = lc.target_lane

@@ -7,7 +7,9 @@ Each part may be a glob pattern
 ``lane_changes.*.chdvs.FHDV?.cooperation``.
 
 Sweeps use this to check that a grid axis names a numeric field and to
-apply a variant's overrides to the base scenario.
+apply a variant's overrides to the base scenario; :func:`get_path` reads
+the fields a path names (the command line uses it to tell when a preset
+changes a field that ``--set`` set).
 """
 
 from __future__ import annotations
@@ -179,3 +181,32 @@ def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
             changes[f.name], n = _set(current, rest, value)
             total += n
     return (dataclasses.replace(obj, **changes) if changes else obj), total
+
+
+def get_path(obj: Any, path: str) -> list[Any]:
+    """The value of every field (or item of a collection) matching ``path``, matched as :func:`set_path`
+    matches it; empty if it matches nothing."""
+    return _get(obj, split_path(path))
+
+
+def _get(obj: Any, parts: list[str]) -> list[Any]:
+    cls: Any = type(obj)
+    out: list[Any] = []
+    for key, f in public_fields(cls).items():
+        if not fnmatchcase(key, parts[0]):
+            continue
+        current = getattr(obj, f.name)
+        rest = parts[1:]
+        if not rest:
+            out.append(current)
+            continue
+        tp, _ = strip_optional(hints(cls)[f.name])
+        if get_origin(tp) is tuple and dataclasses.is_dataclass(get_args(tp)[0]):
+            key_field = KEYED.get((cls, f.name))
+            for index, item in enumerate(current):
+                label = str(getattr(item, key_field)) if key_field else str(index)
+                if fnmatchcase(label, rest[0]):
+                    out.extend(_get(item, rest[1:]) if len(rest) > 1 else [item])
+        elif dataclasses.is_dataclass(current):
+            out.extend(_get(current, rest))
+    return out

@@ -5,32 +5,55 @@ at once, as a :class:`~cavlc.errors.ScenarioError` whose diagnostics point at
 ``file:line:column``; nothing downstream reads YAML or dicts.
 :func:`to_document` is the inverse (SI numbers), so that ``load, dump, load``
 gives the same dataclasses.
+
+Overrides (the command line's ``--set PATH=VALUE``) edit the parsed document
+before any check (:func:`apply_overrides`), so that an overridden value is
+checked exactly as the file's own would be: schema, units, semantic rules.
+A problem in an overridden value is an :class:`OverrideDiagnostic`, which
+names the override instead of a line of the file.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
+import re
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from cavlc.core import config
-from cavlc.errors import Diagnostic, ScenarioError
+from cavlc.errors import Diagnostic, ScenarioError, ScenarioWarning
 from cavlc.scenario.checks import check_semantics
 from cavlc.scenario.fields import FieldPathError, field_info, hints, public_fields, strip_optional, yaml_key
 from cavlc.scenario.schema import did_you_mean, schema_diagnostics
-from cavlc.scenario.units import UnitError, describe, kind_of_field, to_si, type_name
-from cavlc.scenario.yamlsource import Path_, Source, display_path, read_source
+from cavlc.scenario.units import MPS_PER_MPH, UnitError, describe, kind_of_field, to_si, type_name
+from cavlc.scenario.yamlsource import Path_, Source, display_path, parse_source, read_source
 
 
-def load_scenario(path: str | Path) -> config.Scenario:
-    """Load and check a scenario (or sweep) file; raises :class:`ScenarioError`."""
-    return load_source(read_source(path))
+def load_scenario(path: str | Path, *, overrides: Sequence[tuple[str, Any]] = ()) -> config.Scenario:
+    """Load and check a scenario (or sweep) file; raises :class:`ScenarioError`.
+
+    ``overrides``: ``(PATH, VALUE)`` pairs applied to the file's document first, in order (see
+    :func:`apply_overrides`); every problem, in the overrides or in the file, is reported at once.
+    """
+    source, problems = apply_overrides(read_source(path), overrides)
+    try:
+        scenario = load_source(source)
+    except ScenarioError as exc:
+        raise ScenarioError([*problems, *exc.diagnostics]) from None
+    if problems:
+        raise ScenarioError(problems)
+    return scenario
 
 
-def load_source(source: Source, *, use_schema: bool = True) -> config.Scenario:
+def load_source(source: Source, *, use_schema: bool = True, warn: bool = True) -> config.Scenario:
     """Build the scenario of a parsed file. ``use_schema=False`` skips the
-    JSON Schema stage (tests use it to check that schema and loader agree)."""
+    JSON Schema stage (tests use it to check that schema and loader agree);
+    ``warn``: issue a :class:`ScenarioWarning` for each doubtful value of a valid file."""
     if use_schema:
         errors = schema_diagnostics(source)
         if errors:
@@ -43,6 +66,8 @@ def load_source(source: Source, *, use_schema: bool = True) -> config.Scenario:
     problems = check_semantics(scenario, source)
     if problems:
         raise ScenarioError(sorted(problems, key=lambda d: (d.line, d.column)))
+    for note in builder.warnings if warn else ():
+        warnings.warn(ScenarioWarning(note), stacklevel=2)
     return scenario
 
 
@@ -53,15 +78,13 @@ def _further_problems(source: Source, reported: list[Diagnostic]) -> list[Diagno
     defaults) and the rest is converted and checked; problems at or under an
     already reported field are not repeated.
     """
-    import copy
-
     data = copy.deepcopy(source.data)
     bad_paths = {d.path for d in reported}
     for path in sorted(_paths_of(source, bad_paths), key=len, reverse=True):
         _drop(data, path)
-    pruned = Source(file=source.file, data=data, text=source.text, marks=source.marks, key_marks=source.key_marks)
+    pruned = dataclasses.replace(source, data=data)  # keeps an OverriddenSource's overrides
     try:
-        load_source(pruned, use_schema=False)
+        load_source(pruned, use_schema=False, warn=False)
     except ScenarioError as exc:
         return [
             d
@@ -99,6 +122,252 @@ def _drop(data: Any, path: Path_) -> None:
         node[path[-1]] = {}
 
 
+# --------------------------------------------------------------------------- overrides
+
+
+@dataclass(frozen=True)
+class OverrideDiagnostic(Diagnostic):
+    """A problem of a value given as an override (the command line's ``--set PATH=VALUE``), not of the file.
+
+    ``override`` is the PATH as given, ``target`` the field it sets in the document's notation
+    (``lane_changes[0].target_lane``); ``line`` and ``column`` are 0: the value has no place in the file.
+    """
+
+    override: str = ""
+    target: str = ""
+
+    def format(self) -> str:
+        text = f"--set {self.override}: error: "
+        if self.path and self.path != self.target:
+            text += f"{self.path}: "
+        text += f"expected {self.expected}, found {self.found}"
+        if self.hint:
+            text += f" ({self.hint})"
+        return text
+
+
+@dataclass(frozen=True)
+class _Applied:
+    """An override applied to a document: ``path`` is where its value now is, ``root`` the shallowest part of the
+    document it wrote (``path`` itself, or the first mapping it had to create on the way)."""
+
+    text: str
+    path: Path_
+    root: Path_
+
+
+@dataclass
+class _OverriddenSource(Source):
+    """A :class:`Source` whose document overrides edited: a problem at or under what an override wrote names
+    the override (the last one that wrote there)."""
+
+    overrides: tuple[_Applied, ...] = ()
+
+    def diagnostic(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> Diagnostic:
+        at = tuple(path)
+        for o in reversed(self.overrides):
+            if at[: len(o.root)] == o.root:
+                return OverrideDiagnostic(
+                    self.file,
+                    0,
+                    0,
+                    display_path(at),
+                    expected,
+                    self.as_written(at, found),
+                    hint,
+                    override=o.text,
+                    target=display_path(o.path),
+                )
+        return super().diagnostic(path, expected, found, key=key, hint=hint)
+
+
+class _OverridePathError(Exception):
+    def __init__(self, expected: str, found: str) -> None:
+        super().__init__(expected, found)
+        self.expected = expected
+        self.found = found
+
+
+def apply_overrides(source: Source, overrides: Sequence[tuple[str, Any]]) -> tuple[Source, list[Diagnostic]]:
+    """``source`` with each ``(PATH, VALUE)`` of ``overrides`` written into its document, in order, and the
+    problems of those that could not be (each an :class:`OverrideDiagnostic`; those are left out).
+
+    PATH is dotted YAML keys with list items by index: ``traffic.speed_mean``, ``lane_changes[0].target_lane``
+    or ``lane_changes.0.target_lane``; ``["..."]`` quotes a key that has dots (``sweep.grid["traffic.seed"]``).
+    Mappings on the way that the file does not have are created; an index must name an item the file has.
+    VALUE is read as YAML reads a value: ``4`` an integer, ``1e-3`` a number, ``true`` a boolean, ``null`` (or
+    nothing) null, ``[...]`` and ``{...}`` a list and a mapping, ``"..."`` a string; anything else is the string
+    as written (``75 mph``); a VALUE that is not a string (from the Python API: ``4``, ``True``, a list) is
+    taken as it is. Nothing is checked here but the path's shape: loading the result checks the values
+    as it checks the file's, and its problems with them name the override.
+    """
+    if not overrides:
+        return source, []
+    data = copy.deepcopy(source.data)
+    marks, key_marks = dict(source.marks), dict(source.key_marks)
+    applied = list(source.overrides) if isinstance(source, _OverriddenSource) else []
+    problems: list[Diagnostic] = []
+    for raw_path, raw_value in overrides:
+        text = raw_path.strip()
+
+        def problem(path: str, expected: str, found: str, hint: str = "", text: str = text) -> None:
+            problems.append(OverrideDiagnostic(source.file, 0, 0, path, expected, found, hint, text, text))
+
+        try:
+            parts = _override_parts(text)
+        except _OverridePathError as exc:
+            problem(text, exc.expected, exc.found)
+            continue
+        try:
+            value = _override_value(raw_value, source.file) if isinstance(raw_value, str) else copy.deepcopy(raw_value)
+        except ScenarioError as exc:
+            for d in exc.diagnostics:
+                rest = d.path[len("value") :] if d.path.startswith("value") else ""
+                hint = "" if d.hint.startswith("first given on line") else d.hint
+                problem(text + rest, d.expected, d.found, hint)
+            continue
+        try:
+            path, root = _put(data, parts, value)
+        except _OverridePathError as exc:
+            problem(text, exc.expected, exc.found)
+            continue
+        for sub in (*(path[:n] for n in range(len(root), len(path))), *_paths_in(value, path)):
+            marks[sub] = key_marks[sub] = (0, 0)  # known paths, for _further_problems; never shown
+        applied.append(_Applied(text, path, root))
+    patched = _OverriddenSource(
+        file=source.file, data=data, text=source.text, marks=marks, key_marks=key_marks, overrides=tuple(applied)
+    )
+    return patched, problems
+
+
+def split_override(item: str) -> tuple[str, str]:
+    """``"PATH=VALUE"`` (the command line's ``--set``) -> ``(PATH, VALUE)``, split at the first ``=``;
+    raises :class:`ScenarioError` for an item without one."""
+    path, sep, value = item.partition("=")
+    if not sep or not path.strip():
+        text = item.strip()
+        raise ScenarioError(
+            [OverrideDiagnostic("", 0, 0, text, "PATH=VALUE (traffic.speed_mean=75 mph)", repr(item), "", text, text)]
+        )
+    return path.strip(), value
+
+
+def override_field_path(path: str) -> str | None:
+    """An override's PATH in the notation of :mod:`cavlc.scenario.fields` (``lane_changes.0.target_lane``,
+    glob characters escaped); None for a malformed PATH or one with a key that has a dot."""
+    try:
+        keys = [str(p) for p in _override_parts(path.strip())]
+    except _OverridePathError:
+        return None
+    if any("." in k for k in keys):
+        return None
+    return ".".join(re.sub(r"([*?\[])", r"[\1]", k) for k in keys)
+
+
+_KEY = re.compile(r"[^.\[\]]+")
+_BRACKET = re.compile(r"""\[(?:(?P<index>[0-9]+)|"(?P<dq>[^"]*)"|'(?P<sq>[^']*)')\]""")
+_PATH_SHAPE = "a path of dotted keys and [index]es (traffic.speed_mean, lane_changes[0].target_lane)"
+
+
+def _override_parts(text: str) -> list[str | int]:
+    """An override's PATH as keys (str) and indices (int); ``.0`` stays a key until a list is met."""
+    parts: list[str | int] = []
+    pos = 0
+    while pos < len(text):
+        if text[pos] == "[" and parts:
+            m = _BRACKET.match(text, pos)
+            if m is None:
+                raise _OverridePathError(_PATH_SHAPE, f"{text!r} (at {text[pos:]!r})")
+            parts.append(int(m["index"]) if m["index"] is not None else (m["dq"] if m["dq"] is not None else m["sq"]))
+            pos = m.end()
+            continue
+        if parts:
+            if text[pos] != ".":
+                raise _OverridePathError(_PATH_SHAPE, f"{text!r} (at {text[pos:]!r})")
+            pos += 1
+        m = _KEY.match(text, pos)
+        if m is None:
+            raise _OverridePathError(_PATH_SHAPE, f"{text!r} (at {text[pos:] or 'its end'!r})")
+        key = m.group().strip()
+        if any(c in key for c in "*?"):
+            raise _OverridePathError(
+                "a path naming one field", f"the pattern {key!r} (sweep variants take patterns, --set does not)"
+            )
+        parts.append(key)
+        pos = m.end()
+    if not parts:
+        raise _OverridePathError(_PATH_SHAPE, "an empty path")
+    return parts
+
+
+#: The characters of every plain YAML scalar that is not a string (numbers, booleans, null).
+_PLAIN_SCALAR = re.compile(r"[0-9A-Za-z.+\-~_]*")
+
+
+def _override_value(raw: str, file: str) -> Any:
+    """An override's VALUE as YAML reads it (see :func:`apply_overrides`); raises :class:`ScenarioError` with
+    diagnostics at ``value`` for one YAML rejects (``.inf``, a list that does not close)."""
+    value = raw.strip()
+    flow = value[:1] in ("[", "{", '"', "'")
+    if not flow and not _PLAIN_SCALAR.fullmatch(value):
+        return value  # a string: kept whole (YAML would drop a '# ...' and split at ': ')
+    try:
+        return parse_source(f"value: {value}\n".encode(), file).data["value"]
+    except ScenarioError as exc:
+        if not flow and all(d.expected == "valid YAML" for d in exc.diagnostics):
+            return value  # '-' and the like: a string
+        raise
+
+
+def _put(data: dict[str, Any], parts: list[str | int], value: Any) -> tuple[Path_, Path_]:
+    """Write ``value`` at ``parts`` into ``data``; returns its path and the root of what was written."""
+    node: Any = data
+    done: list[str | int] = []
+    root: Path_ | None = None
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        where = display_path(tuple(done)) or "the document"
+        if isinstance(node, dict):
+            if isinstance(part, int):
+                raise _OverridePathError(f"a key of the mapping {where}", f"the index [{part}]")
+            done.append(part)
+            if last:
+                node[part] = value
+            elif node.get(part) is None:  # not in the file (or null there): a mapping to fill
+                node[part] = {}
+                root = tuple(done) if root is None else root
+            node = node[part]
+        elif isinstance(node, list):
+            index = part if isinstance(part, int) else int(part) if part.isdigit() else None
+            if index is None:
+                raise _OverridePathError(f"an index of the list {where}", repr(part))
+            if index >= len(node):
+                raise _OverridePathError(f"an index below {len(node)} ({where} has {len(node)} item(s))", f"[{index}]")
+            done.append(index)
+            if last:
+                node[index] = value
+            elif node[index] is None:
+                node[index] = {}
+                root = tuple(done) if root is None else root
+            node = node[index]
+        else:
+            raise _OverridePathError("a path through the mappings and lists of the document", f"{where}, {_show(node)}")
+    path = tuple(done)
+    return path, root if root is not None else path
+
+
+def _paths_in(value: Any, path: Path_) -> list[Path_]:
+    """``path`` and the path of everything inside ``value`` (written there)."""
+    out = [path]
+    if isinstance(value, dict):
+        for k, v in value.items():
+            out += _paths_in(v, (*path, k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            out += _paths_in(v, (*path, i))
+    return out
+
+
 # --------------------------------------------------------------------------- conversion
 
 
@@ -116,12 +385,30 @@ class _Converter:
     def __init__(self, source: Source) -> None:
         self.source = source
         self.errors: list[Diagnostic] = []
+        #: ``file:line:column: warning: ...`` texts of a valid file (:class:`ScenarioWarning`)
+        self.warnings: list[str] = []
         #: profile name -> the YAML keys the file gives for it
         self.explicit_profile_fields: dict[str, set[str]] = {}
 
     def fail(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> _InvalidError:
         self.errors.append(self.source.diagnostic(path, expected, found, key=key, hint=hint))
         return _InvalidError()
+
+    def quantity(self, kind: str, raw: Any, path: Path_) -> float:
+        """``raw`` in SI units; a warning for a bare non-zero number in a speed field (45 is 45 m/s, about
+        100 mph: a reader of a traffic scenario may have meant mph or km/h)."""
+        try:
+            value = to_si(kind, raw)
+        except UnitError as exc:
+            raise self.fail(path, exc.expected, exc.found) from None
+        if kind == "speed" and not isinstance(raw, str) and value != 0.0:
+            d = self.source.diagnostic(path, "", "")
+            where = f"--set {d.override}" if isinstance(d, OverrideDiagnostic) else f"{d.file}:{d.line}:{d.column}"
+            self.warnings.append(
+                f"{where}: warning: {d.path}: the bare number {raw:g} is read in m/s ({value / MPS_PER_MPH:.4g} mph, "
+                f"{value * 3.6:.4g} km/h); write '{raw:g} m/s' to say so, or '{raw:g} mph' or '{raw:g} km/h'"
+            )
+        return value
 
     def scenario(self) -> config.Scenario | None:
         data = dict(self.source.data)
@@ -214,10 +501,7 @@ class _Converter:
         if tp is float:
             kind = kind_of_field(name)
             if kind is not None:
-                try:
-                    return to_si(kind, raw)
-                except UnitError as exc:
-                    raise self.fail(path, exc.expected, exc.found) from None
+                return self.quantity(kind, raw, path)
             if isinstance(raw, bool) or not isinstance(raw, int | float):
                 raise self.fail(path, "a number", _show(raw))
             return float(raw)
@@ -422,10 +706,7 @@ class _Converter:
 
         def number(v: Any, p: Path_) -> float:
             if info.kind is not None:
-                try:
-                    return to_si(info.kind, v)
-                except UnitError as exc:
-                    raise self.fail(p, exc.expected, exc.found) from None
+                return self.quantity(info.kind, v, p)
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise self.fail(p, "a number", _show(v))
             if info.type is int and float(v) != int(v):
@@ -582,34 +863,55 @@ def _show(value: Any) -> str:
     return type_name(value)
 
 
-def to_document(s: config.Scenario) -> dict[str, Any]:
-    """The scenario as a YAML-ready document in SI numbers (inverse of loading)."""
-    doc = _dump(s)
-    doc["cooperation"] = {p.name: _dump(p) for p in s.cooperation}
+def to_document(s: config.Scenario, *, speed_units: bool = False) -> dict[str, Any]:
+    """The scenario as a YAML-ready document in SI numbers (inverse of loading).
+
+    ``speed_units``: write each speed as a string with its unit, ``"29.0576 m/s"`` (the same number), as a
+    file meant to be read again should (a bare number in a speed field draws a :class:`ScenarioWarning`);
+    the hashes of scenarios are of the plain document.
+    """
+    doc = _dump(s, speed_units)
+    doc["cooperation"] = {p.name: _dump(p, speed_units) for p in s.cooperation}
     doc["lane_changes"] = [
-        {"target_lane": lc.target_lane, "chdvs": {c.role: _dump(c) for c in lc.chdvs}} for lc in s.lane_changes
+        {"target_lane": lc.target_lane, "chdvs": {c.role: _dump(c, speed_units) for c in lc.chdvs}}
+        for lc in s.lane_changes
     ]
     doc["solver"] = {"backend": s.solver.backend, "options": dict(s.solver.options)}
     if s.sweep is not None:
         sw = s.sweep
+
+        def at(path: str, value: Any) -> Any:
+            try:
+                speed = speed_units and field_info(path).kind == "speed"
+            except FieldPathError:
+                speed = False
+            return _with_unit(value) if speed else value
+
         doc["sweep"] = {
             "samples": sw.samples,
             "seed": sw.seed,
-            "grid": {a.field: list(a.values) for a in sw.axes},
-            "variants": [{"name": v.name, "set": {o.path: o.value for o in v.overrides}} for v in sw.variants],
+            "grid": {a.field: [at(a.field, v) for v in a.values] for a in sw.axes},
+            "variants": [
+                {"name": v.name, "set": {o.path: at(o.path, o.value) for o in v.overrides}} for v in sw.variants
+            ],
             "report": list(sw.report),
         }
     return doc
 
 
-def _dump(obj: Any) -> dict[str, Any]:
+def _with_unit(value: Any) -> Any:
+    """A speed in m/s as the string that loads back to the same float."""
+    return f"{value!r} m/s" if isinstance(value, float) and math.isfinite(value) else value
+
+
+def _dump(obj: Any, speed_units: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, f in public_fields(type(obj)).items():
         value = getattr(obj, f.name)
         if value is None and f.default is None:  # null where the default is not: written, so it loads back
             continue
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            out[key] = _dump(value)
+            out[key] = _dump(value, speed_units)
         elif not isinstance(value, tuple):
-            out[key] = value
+            out[key] = _with_unit(value) if speed_units and kind_of_field(f.name) == "speed" else value
     return out

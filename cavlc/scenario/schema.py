@@ -69,6 +69,9 @@ def _expected_of(sub: Any) -> str:
         "boolean": "true or false",
         "null": "null",
     }
+    if kind == "string" and "pattern" in sub:  # the rule, as the schema states it
+        rule = str(sub.get("description") or f"a string matching {sub['pattern']}")
+        return rule[:1].lower() + rule[1:].rstrip(".")
     if isinstance(kind, str):
         phrase = names.get(kind, kind)
         if kind == "object" and "required" in sub:

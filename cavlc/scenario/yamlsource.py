@@ -102,6 +102,10 @@ def display_path(path: Path_) -> str:
     return out
 
 
+#: A value as the semantic checks show it: a number, perhaps with its SI unit.
+_NUMERIC = re.compile(r"^[-+]?(?:[0-9.]|inf|nan)")
+
+
 @dataclass
 class Source:
     """A parsed YAML document and where each of its values came from.
@@ -129,9 +133,31 @@ class Source:
             p = p[:-1]
         return self.marks.get((), (1, 1))
 
+    def value_at(self, path: Path_) -> Any:
+        """The document's value at ``path`` as written (``None`` where there is none)."""
+        node: Any = self.data
+        for part in path:
+            if isinstance(node, dict):
+                if part not in node:
+                    return None
+                node = node[part]
+            elif isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
+                node = node[part]
+            else:
+                return None
+        return node
+
+    def as_written(self, path: Path_, found: str) -> str:
+        """``found`` (a value as the checks see it: a number, in SI units) with what the document says at
+        ``path`` first, when that is a string such as ``-3 mph``: ``-3 mph (-1.34112 m/s)``."""
+        raw = self.value_at(path)
+        if isinstance(raw, str) and raw.strip() and raw.strip() not in found and _NUMERIC.match(found):
+            return f"{raw.strip()} ({found})"
+        return found
+
     def diagnostic(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> Diagnostic:
         line, column = self.where(path, key=key)
-        return Diagnostic(self.file, line, column, display_path(path), expected, found, hint)
+        return Diagnostic(self.file, line, column, display_path(path), expected, self.as_written(path, found), hint)
 
 
 def read_source(path: str | Path) -> Source:
