@@ -535,14 +535,12 @@ def sweep(
     Exit code 0 when done, 2 for bad input (also: DIR holds another sweep), 130 when interrupted
     (the finished parts are kept; --resume completes them).
     """
-    from cavlc.experiments.plan import plan_sweep
-    from cavlc.experiments.session import sweep_and_report
+    from cavlc import api
 
     scenario = _load_sweep(sweep_file, sets, preset)
-    plan = plan_sweep(scenario)
     out = out or Path("results") / scenario.name
-    with _sweep_errors(out):
-        sweep_and_report(plan, out, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo)
+    with _sweep_errors(out), _bad_input():
+        api.sweep(scenario, out, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo)
 
 
 @contextmanager
