@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cavlc.errors import CavlcError, ScenarioError
+from cavlc.errors import CavlcError
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -48,7 +48,7 @@ def load_scenario(
     Raises :class:`cavlc.ScenarioError` (its ``diagnostics`` name file, line, field, what was expected
     and what was found) for bad input, and :class:`cavlc.CavlcError` for an unknown preset or sample.
     """
-    from cavlc.scenario.loader import apply_overrides, load_source
+    from cavlc.scenario.loader import load_overridden
     from cavlc.scenario.shipped import resolve
     from cavlc.scenario.yamlsource import parse_source, read_source
 
@@ -57,13 +57,7 @@ def load_scenario(
         raw = parse_source(source.encode("utf-8"), "<text>")
     else:
         raw = read_source(resolve(Path(source)))
-    patched, problems = apply_overrides(raw, pairs)
-    try:
-        scenario = load_source(patched)
-    except ScenarioError as exc:
-        raise ScenarioError([*problems, *exc.diagnostics]) from None
-    if problems:
-        raise ScenarioError(problems)
+    scenario = load_overridden(raw, pairs)
     if preset is not None:
         scenario = _keep_overrides(with_preset(scenario, preset), scenario, [str(p) for p, _ in pairs])
     if sample is not None:

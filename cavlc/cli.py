@@ -484,7 +484,7 @@ def _load_sweep(sweep_file: Path, sets: list[str] | None = None, preset: str | N
     from cavlc.scenario.shipped import resolve
 
     sweep_file = resolve(sweep_file)
-    with _bad_input(), _sweep_errors(where=sweep_file):
+    with _sweep_errors(where=sweep_file):
         scenario = _load(sweep_file, sets, preset=preset)
         _runnable(scenario, sweep_file)
         plan_sweep(scenario)
@@ -539,7 +539,7 @@ def sweep(
 
     scenario = _load_sweep(sweep_file, sets, preset)
     out = out or Path("results") / scenario.name
-    with _sweep_errors(out), _bad_input():
+    with _sweep_errors(out):
         api.sweep(scenario, out, workers=workers, scheduler=scheduler, resume=resume, echo=typer.echo)
 
 
@@ -550,19 +550,17 @@ def _sweep_errors(out: Path | None = None, where: Path | None = None) -> Iterato
     from cavlc.experiments.plan import SweepError
 
     try:
-        yield
-    except ScenarioError as exc:
-        for d in exc.diagnostics:
-            typer.echo(d.format(), err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
-    except SweepError as exc:
-        typer.echo(f"{where}: error: {exc}" if where else f"error: {exc}", err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
+        with _bad_input():  # the scenario's diagnostics, and any other user error
+            try:
+                yield
+            except SweepError as exc:
+                typer.echo(f"{where}: error: {exc}" if where else f"error: {exc}", err=True)
+                raise typer.Exit(EXIT_BAD_INPUT) from None
     except KeyboardInterrupt:
         if out is None:
             raise
         typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
-        raise typer.Exit(130) from None
+        raise typer.Exit(EXIT_INTERRUPTED) from None
 
 
 @app.command(cls=_PlainCommand)

@@ -40,9 +40,15 @@ def load_scenario(path: str | Path, *, overrides: Sequence[tuple[str, Any]] = ()
     ``overrides``: ``(PATH, VALUE)`` pairs applied to the file's document first, in order (see
     :func:`apply_overrides`); every problem, in the overrides or in the file, is reported at once.
     """
-    source, problems = apply_overrides(read_source(path), overrides)
+    return load_overridden(read_source(path), overrides)
+
+
+def load_overridden(source: Source, overrides: Sequence[tuple[str, Any]]) -> config.Scenario:
+    """:func:`load_source` of ``source`` with ``overrides`` applied (:func:`apply_overrides`); every problem,
+    in the overrides or in the document, is reported at once."""
+    patched, problems = apply_overrides(source, overrides)
     try:
-        scenario = load_source(source)
+        scenario = load_source(patched)
     except ScenarioError as exc:
         raise ScenarioError([*problems, *exc.diagnostics]) from None
     if problems:
