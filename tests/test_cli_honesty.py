@@ -230,3 +230,21 @@ def test_the_trace_csv_reads_as_documented(tmp_path: Path) -> None:
     assert rows and {"step", "vehicle", "x", "v"} <= set(rows[0])
     pandas = pytest.importorskip("pandas")
     assert len(pandas.read_csv(trace, comment="#")) == len(rows)
+
+
+def test_set_path_takes_units_and_refuses_what_the_field_cannot_hold() -> None:
+    """``set_path(s, "traffic.speed_mean", "75 mph")`` was accepted, and the run then failed on the string."""
+    from cavlc.scenario.fields import FieldValueError, set_path
+
+    s = cavlc.load_scenario("bilane")
+    fast, n = set_path(s, "traffic.speed_mean", "75 mph")
+    assert n == 1 and fast.traffic.speed_mean_mps == pytest.approx(75 * MPS_PER_MPH)
+    assert cavlc.run(fast).safety.ok
+    for path, bad, expected in [
+        ("traffic.speed_mean", "75 furlongs", "traffic.speed_mean: expected a speed"),
+        ("road.lanes", 2.5, "road.lanes: expected an integer, found 2.5"),
+        ("traffic.generator", "chaotic", "traffic.generator: expected one of"),
+    ]:
+        with pytest.raises(FieldValueError, match=expected):
+            set_path(s, path, bad)
+    assert set_path(s, "road.lanes", 4.0)[0].road.lanes == 4  # a grid axis's float, as an integer

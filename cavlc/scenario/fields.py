@@ -24,7 +24,7 @@ from functools import cache
 from typing import Any, Literal, Union, get_args, get_origin
 
 from cavlc.core import config
-from cavlc.scenario.units import kind_of_field
+from cavlc.scenario.units import UnitError, kind_of_field, to_si
 
 #: Tuple fields that YAML writes as a mapping, keyed by this field of the items.
 KEYED: dict[tuple[type, str], str] = {
@@ -33,6 +33,11 @@ KEYED: dict[tuple[type, str], str] = {
 }
 #: Fields that are not addressable by path (set by their container).
 HIDDEN: frozenset[tuple[type, str]] = frozenset({(config.CooperationProfile, "name"), (config.Chdv, "role")})
+
+
+class FieldValueError(ValueError):
+    """A value that the field a path names cannot hold (its type, its unit); ``str()`` says what was
+    expected and what was found."""
 
 
 class FieldPathError(KeyError):
@@ -149,9 +154,14 @@ def set_path(obj: Any, path: str, value: Any) -> tuple[Any, int]:
 
     Returns the new object and the number of fields set (0: the path matched
     nothing in this scenario, for example ``lane_changes.3`` of a two-change
-    sequence). ``value`` must already be in SI units and of the field's type.
+    sequence). ``value`` is of the field's type; a quantity may be given with
+    its unit (``"75 mph"``), converted to SI as the file's would be. A value
+    of the wrong type or unit raises :class:`FieldValueError` at once.
     """
-    return _set(obj, split_path(path), value)
+    try:
+        return _set(obj, split_path(path), value)
+    except FieldValueError as exc:
+        raise FieldValueError(f"{path}: {exc}") from None
 
 
 def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
@@ -164,7 +174,7 @@ def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
         current = getattr(obj, f.name)
         rest = parts[1:]
         if not rest:
-            changes[f.name] = value
+            changes[f.name] = _checked(cls, f, value)
             total += 1
             continue
         tp, _ = strip_optional(hints(cls)[f.name])
@@ -181,6 +191,40 @@ def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
             changes[f.name], n = _set(current, rest, value)
             total += n
     return (dataclasses.replace(obj, **changes) if changes else obj), total
+
+
+def _checked(cls: Any, f: dataclasses.Field[Any], value: Any) -> Any:
+    """``value`` as field ``f`` of ``cls`` holds it: a quantity in SI (from a number, or a string with its
+    unit), a scalar of the field's type; other values (a whole section) as they are."""
+    tp, optional = strip_optional(hints(cls)[f.name])
+    if value is None:
+        if optional:
+            return None
+        raise FieldValueError("expected a value, found null")
+    if tp is float:
+        kind = kind_of_field(f.name)
+        if kind is not None:
+            try:
+                return to_si(kind, value)
+            except UnitError as exc:
+                raise FieldValueError(f"expected {exc.expected}, found {exc.found}") from None
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise FieldValueError(f"expected a number, found {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, float) and value.is_integer():  # a grid axis holds its values as floats
+            return int(value)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise FieldValueError(f"expected an integer, found {value!r}")
+        return value
+    if tp is bool and not isinstance(value, bool):
+        raise FieldValueError(f"expected true or false, found {value!r}")
+    if tp is str and not isinstance(value, str):
+        raise FieldValueError(f"expected a string, found {value!r}")
+    if get_origin(tp) is Literal and value not in get_args(tp):
+        choices = ", ".join(repr(a) for a in get_args(tp))
+        raise FieldValueError(f"expected one of {choices}, found {value!r}")
+    return value
 
 
 def get_path(obj: Any, path: str) -> list[Any]:
