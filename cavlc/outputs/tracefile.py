@@ -98,39 +98,76 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
+#: Longest CSV cell read [characters]: a trace's cells are numbers and short names.
+MAX_CELL = 1024
+#: Largest step index accepted (a day at 1 ms steps is 8.64e7).
+MAX_STEP = 10**9
+
+
 def read_trace(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
     """Read a trace written by :func:`write_trace`: ``(columns, metadata)``.
 
-    CSV cells are read back as int, float (empty = NaN) or str.
+    CSV cells are read back as int, float (empty = NaN) or str. Anything that keeps the file from being
+    read (not a file, not UTF-8, a malformed row, metadata that is not a JSON object) is a
+    :class:`TraceFileError` naming the file and line; :func:`check_trace_values` then checks the values.
     """
     fmt = trace_format(path)
-    if not Path(path).is_file():
+    p = Path(path)
+    if p.is_dir():
+        raise TraceFileError(f"{path}: expected a trace file, found a directory")
+    if not p.is_file():
         raise TraceFileError(f"{path}: expected a trace file, found no such file")
-    if fmt == ".csv":
-        with open(path, encoding="utf-8", newline="") as handle:
-            first = handle.readline()
-            if not first.startswith(f"# {META_KEY} "):
-                raise TraceFileError(f"{path}:1:1: expected a '# {META_KEY} {{...}}' first line, found {first[:40]!r}")
-            try:
-                metadata = json.loads(first[len(META_KEY) + 3 :])
-            except json.JSONDecodeError as exc:
-                raise TraceFileError(
-                    f"{path}:1:{exc.pos + len(META_KEY) + 4}: expected JSON metadata, found {exc.msg}"
-                ) from None
-            reader = csv.reader(handle)
-            try:
-                names = next(reader)
-            except StopIteration:
-                raise TraceFileError(f"{path}:2:1: expected a header row, found the end of the file") from None
-            columns: dict[str, list[Any]] = {n: [] for n in names}
-            for row in reader:
-                if len(row) != len(names):
-                    raise TraceFileError(
-                        f"{path}:{reader.line_num + 1}:1: expected {len(names)} cells, found {len(row)}"
-                    )
-                for name, cell in zip(names, row, strict=True):
-                    columns[name].append(_parse(cell))
-        return columns, metadata
+    try:
+        if fmt == ".csv":
+            return _read_csv(path)
+        return _read_parquet(path)
+    except OSError as exc:
+        raise TraceFileError(f"{path}: expected a readable trace file, found {exc.strerror or exc}") from None
+
+
+def _read_csv(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
+    raw = Path(path).read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise TraceFileError(
+            f"{path}:{line}: expected UTF-8 text, found the byte 0x{raw[exc.start]:02x}, which is not UTF-8"
+        ) from None
+    if "\x00" in text:
+        line = text.count("\n", 0, text.index("\x00")) + 1
+        raise TraceFileError(f"{path}:{line}: expected text, found a NUL byte")
+    handle = io.StringIO(text, newline="")
+    first = handle.readline()
+    if not first.startswith(f"# {META_KEY} "):
+        raise TraceFileError(f"{path}:1:1: expected a '# {META_KEY} {{...}}' first line, found {first[:40]!r}")
+    metadata = _metadata(path, first[len(META_KEY) + 3 :], column_offset=len(META_KEY) + 4)
+    limit = csv.field_size_limit()
+    csv.field_size_limit(MAX_CELL)
+    try:
+        reader = csv.reader(handle)
+        try:
+            names = next(reader)
+        except StopIteration:
+            raise TraceFileError(f"{path}:2:1: expected a header row, found the end of the file") from None
+        columns: dict[str, list[Any]] = {n: [] for n in names}
+        if len(columns) != len(names):
+            raise TraceFileError(f"{path}:2:1: expected distinct column names, found {names}")
+        for row in reader:
+            if len(row) != len(names):
+                raise TraceFileError(f"{path}:{reader.line_num + 1}:1: expected {len(names)} cells, found {len(row)}")
+            for name, cell in zip(names, row, strict=True):
+                columns[name].append(_parse(cell))
+    except csv.Error as exc:
+        raise TraceFileError(
+            f"{path}:{reader.line_num + 1}: expected CSV cells of at most {MAX_CELL} characters, found {exc}"
+        ) from None
+    finally:
+        csv.field_size_limit(limit)
+    return columns, metadata
+
+
+def _read_parquet(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
     import pyarrow.parquet as pq
 
     try:
@@ -140,7 +177,71 @@ def read_trace(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
     raw = (table.schema.metadata or {}).get(META_KEY.encode())
     if raw is None:
         raise TraceFileError(f"{path}: expected '{META_KEY}' metadata in the Parquet schema, found none")
-    return {name: table.column(name).to_pylist() for name in table.column_names}, json.loads(raw)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise TraceFileError(f"{path}: expected UTF-8 '{META_KEY}' metadata, found bytes that are not") from None
+    metadata = _metadata(path, text, column_offset=None)
+    return {name: table.column(name).to_pylist() for name in table.column_names}, metadata
+
+
+def _metadata(path: str | Path, text: str, column_offset: int | None) -> dict[str, Any]:
+    """The trace's metadata: a JSON object."""
+    where = f"{path}:1" if column_offset is not None else f"{path}: {META_KEY} metadata"
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        col = f":{exc.pos + column_offset}" if column_offset is not None else ""
+        raise TraceFileError(f"{where}{col}: expected JSON metadata, found {exc.msg}") from None
+    except RecursionError:
+        raise TraceFileError(f"{where}: expected JSON metadata, found nesting too deep to read") from None
+    if not isinstance(value, dict):
+        raise TraceFileError(f"{where}: expected JSON metadata that is an object, found {type(value).__name__}")
+    return value
+
+
+#: Columns the safety check reads, by what each must hold: finite numbers, integers, non-empty names.
+FINITE_COLUMNS = ("t", "x", "y", "v", "heading")
+INTEGER_COLUMNS = ("step", "lane_change", "lane")
+NAME_COLUMNS = ("vehicle", "role", "phase")
+#: Metadata the check needs: positive lengths and step, non-negative gaps.
+POSITIVE_META = ("vehicle_length_m", "vehicle_width_m", "buffer_radius_m", "lane_width_m", "step_s")
+NON_NEGATIVE_META = ("l1_m", "l2_m")
+
+
+def check_trace_values(path: str | Path, columns: Mapping[str, Sequence[Any]], metadata: Mapping[str, Any]) -> None:
+    """Raise :class:`TraceFileError` for any value the safety check cannot trust: a position, speed,
+    time or heading that is missing or not finite (a NaN position hides an overlap), a step or lane that
+    is not an integer in range, an empty vehicle name, geometry that is missing, not finite, or not
+    positive. The first problem is named with its row (the CSV line is the row + 2) and column."""
+    needed = (*INTEGER_COLUMNS, *FINITE_COLUMNS, *NAME_COLUMNS)
+    missing = [c for c in needed if c not in columns]
+    if missing:
+        raise TraceFileError(f"{path}: expected the trace columns {', '.join(missing)}, found none of that name")
+    for key in (*POSITIVE_META, *NON_NEGATIVE_META):
+        value = metadata.get(key)
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        if not ok or (key in POSITIVE_META and value <= 0) or value < 0:  # type: ignore[operator]
+            rule = "a positive number" if key in POSITIVE_META else "a number >= 0"
+            raise TraceFileError(f"{path}: metadata {key}: expected {rule}, found {value!r}")
+
+    def bad(name: str, row: int, expected: str, value: Any) -> TraceFileError:
+        shown = "nothing" if value is None or (isinstance(value, float) and math.isnan(value)) else repr(value)
+        return TraceFileError(f"{path}: row {row + 1}, column {name}: expected {expected}, found {shown}")
+
+    for name in FINITE_COLUMNS:
+        for row, value in enumerate(columns[name]):
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise bad(name, row, "a finite number", value)
+    for name in INTEGER_COLUMNS:
+        low = 0 if name == "step" else -1
+        for row, value in enumerate(columns[name]):
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= MAX_STEP:
+                raise bad(name, row, f"an integer from {low} to {MAX_STEP}", value)
+    for name in NAME_COLUMNS:
+        for row, value in enumerate(columns[name]):
+            if not isinstance(value, str) or not value:
+                raise bad(name, row, "a name", value)
 
 
 def _parse(cell: str) -> Any:

@@ -37,7 +37,10 @@ def shipped() -> list[Path]:
 def resolve(argument: Path) -> Path:
     """``argument`` itself if it names an existing file; else the shipped scenario of that name (with or without
     ``.yaml``); else ``argument`` unchanged (the loader then says it cannot read it)."""
-    if argument.exists() or argument.parent != Path("."):
+    try:
+        if argument.exists() or argument.parent != Path("."):
+            return argument
+    except OSError:  # not a possible file name (too long, ...): the loader says so
         return argument
     name = argument.name if argument.suffix in (".yaml", ".yml") else f"{argument.name}.yaml"
     candidate = shipped_dir() / name

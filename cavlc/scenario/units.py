@@ -70,10 +70,13 @@ def to_si(kind: str, value: object) -> float:
     if isinstance(value, bool):
         raise UnitError(describe(kind), f"the boolean {str(value).lower()}")
     if isinstance(value, int | float):
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond the largest float
+            raise UnitError(describe(kind), f"an integer of {len(str(abs(value)))} digits") from None
         if not math.isfinite(number):
             raise UnitError(describe(kind), repr(value))
-        return number
+        return number + 0.0  # -0.0 is 0.0 (numpy's random draws refuse a scale of -0.0)
     if not isinstance(value, str):
         raise UnitError(describe(kind), type_name(value))
     match = _QUANTITY.match(value)
@@ -85,7 +88,10 @@ def to_si(kind: str, value: object) -> float:
     factor = UNITS[kind].get(unit)
     if factor is None:
         raise UnitError(describe(kind), f"{value!r} (unit {unit!r} is not a {kind} unit)")
-    return float(match.group("num")) * factor
+    number = float(match.group("num")) * factor
+    if not math.isfinite(number):
+        raise UnitError(describe(kind), f"{value!r} (beyond the largest number, about 1.8e308 in SI)")
+    return number + 0.0
 
 
 def type_name(value: object) -> str:

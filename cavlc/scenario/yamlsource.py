@@ -14,6 +14,7 @@ at the line of any field.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,8 @@ MAX_NODES = 100_000
 MAX_BYTES = 4 * 1024 * 1024
 #: Deepest nesting accepted.
 MAX_DEPTH = 64
+#: Longest integer accepted [digits] (Python refuses to read one of more than 4,300).
+MAX_DIGITS = 100
 
 _TAG = "tag:yaml.org,2002:"
 
@@ -102,6 +105,10 @@ def display_path(path: Path_) -> str:
     return out
 
 
+#: What YAML 1.1 does not allow in a stream (PyYAML's reader refuses it): control characters but tab,
+#: newline and carriage return, lone surrogates, and U+FFFE/U+FFFF.
+_NON_PRINTABLE = re.compile("[^\x09\x0A\x0D\x20-\x7E\x85\xA0-\uD7FF\uE000-\uFFFD\U00010000-\U0010FFFF]")
+
 #: A value as the semantic checks show it: a number, perhaps with its SI unit.
 _NUMERIC = re.compile(r"^[-+]?(?:[0-9.]|inf|nan)")
 
@@ -161,13 +168,19 @@ class Source:
 
 
 def read_source(path: str | Path) -> Source:
-    """Read and parse a YAML file; raises :class:`ScenarioError` on any problem."""
+    """Read and parse a YAML file; raises :class:`ScenarioError` on any problem. At most
+    ``MAX_BYTES + 1`` bytes are read, so that a huge or endless file (``/dev/zero``) is refused at once."""
     name = str(path)
     try:
-        raw = Path(path).read_bytes()
+        if Path(path).is_dir():
+            raise IsADirectoryError(21, "Is a directory")
+        with open(path, "rb") as handle:
+            raw = handle.read(MAX_BYTES + 1)
     except OSError as exc:
         reason = exc.strerror or str(exc)
         raise ScenarioError([Diagnostic(name, 1, 1, "", "a readable file", reason)]) from None
+    if len(raw) > MAX_BYTES:
+        raise ScenarioError([Diagnostic(name, 1, 1, "", f"a file of at most {MAX_BYTES} bytes", "more")])
     return parse_source(raw, name)
 
 
@@ -197,6 +210,11 @@ def parse_source(raw: bytes, name: str) -> Source:
                 "a tab",
                 "YAML does not allow tabs for indentation",
             )
+    bad = _NON_PRINTABLE.search(text)
+    if bad is not None:
+        line = text.count("\n", 0, bad.start()) + 1
+        column = bad.start() - (text.rfind("\n", 0, bad.start()) + 1) + 1
+        raise fail(line, column, "printable text", f"the character U+{ord(bad.group()):04X}")
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
@@ -356,12 +374,16 @@ class _Builder:
         if tag == _TAG + "bool":
             return value.lower() == "true"
         if tag == _TAG + "int":
+            if len(value) > MAX_DIGITS:
+                self._error(node, path, f"an integer of at most {MAX_DIGITS} digits", f"{len(value)} characters")
+                return None
             return int(value, 0) if value[:2] in ("0o", "0x") else int(value, 10)
         if tag == _TAG + "float":
-            if value.lstrip("+-").lower() in (".inf", ".nan"):
-                self._error(node, path, "a finite number", repr(value))
+            number = float(value) if value.lstrip("+-").lower() not in (".inf", ".nan") else math.inf
+            if not math.isfinite(number):
+                self._error(node, path, "a finite number (at most about 1.8e308)", repr(value))
                 return None
-            return float(value)
+            return number + 0.0
         if tag.startswith("!") or tag.startswith(_TAG):
             self._error(node, path, "no YAML tags", f"the tag {tag!r}")
             return value
