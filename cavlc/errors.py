@@ -36,8 +36,42 @@ class Diagnostic:
         return text
 
 
+#: Exit code of bad input: a file, an option, a path that is not valid.
+EXIT_BAD_INPUT = 2
+#: Exit code of a failure of the machine, not of the input: a disk full, a file-size limit, an I/O error.
+EXIT_MACHINE = 3
+
+
 class CavlcError(Exception):
-    """Base of the errors cavlc reports to its users (exit code 2)."""
+    """Base of the errors cavlc reports to its users: one line, exit code ``exit_code`` (2, bad input)."""
+
+    exit_code = EXIT_BAD_INPUT
+
+
+class OutputError(CavlcError):
+    """An output file that could not be written; nothing was left under its name. ``exit_code`` is 2 for a
+    path that cannot be written (no such directory, a directory, read-only, no permission, a name too
+    long) and 3 (:data:`EXIT_MACHINE`) for the machine's failure (no space left, a quota or file-size
+    limit, an I/O error)."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_BAD_INPUT) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+#: ``errno`` names of a machine's failures (the rest of the OS errors on writing are a bad path).
+MACHINE_ERRNOS = frozenset({"ENOSPC", "EDQUOT", "EFBIG", "EIO"})
+
+
+def output_error(path: object, exc: OSError) -> OutputError:
+    """The :class:`OutputError` of an :class:`OSError` met writing ``path``: one line naming the path and
+    the cause, with the exit code of its kind."""
+    import errno
+
+    name = errno.errorcode.get(exc.errno or 0, "")
+    code = EXIT_MACHINE if name in MACHINE_ERRNOS else EXIT_BAD_INPUT
+    kind = "the machine failed" if code == EXIT_MACHINE else "cannot write there"
+    return OutputError(f"{path}: error: {kind}: {exc.strerror or exc}", code)
 
 
 class ScenarioError(CavlcError):

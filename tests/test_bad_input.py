@@ -54,7 +54,7 @@ def test_an_integer_beyond_a_float_is_a_unit_error_from_python() -> None:
     """From the API (an override's value need not be text), an int too large for a float."""
     import cavlc
 
-    with pytest.raises(cavlc.ScenarioError, match="cav.speed: error: expected a speed.*an integer of 400 digits"):
+    with pytest.raises(cavlc.ScenarioError, match=r"cav\.speed: error: expected a speed.*an integer of 400 digits"):
         cavlc.load_scenario("single", overrides={"cav.speed": 10**399})
 
 
@@ -157,3 +157,46 @@ def test_the_good_trace_still_checks(tmp_path: Path, good: tuple[str, list[str],
     out = cli("check", str(f))
     assert out.returncode == 0, out.stderr
     assert "safe" in out.stdout
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def test_an_output_path_that_cannot_be_written_is_exit_2(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    out = cli("run", "single", "--no-record", "--trace", str(blocker / "t.csv"))
+    one_clean_error(out, f"{blocker / 't.csv'}: error: cannot write there: Not a directory: {blocker}")
+    d = tmp_path / "d.csv"
+    d.mkdir()
+    one_clean_error(cli("run", "single", "--no-record", "--trace", str(d)), "cannot write there: Is a directory")
+
+
+def test_a_full_disk_is_exit_3_and_leaves_nothing(tmp_path: Path) -> None:
+    """A file-size limit (RLIMIT_FSIZE) stands for a full disk: the write fails with EFBIG."""
+    import resource
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2000, 2000))
+
+    target = tmp_path / "out" / "t.csv"
+    out = subprocess.run(
+        [sys.executable, "-m", "cavlc", "run", "single", "--no-record", "--trace", str(target)],
+        capture_output=True, text=True, cwd=ROOT, timeout=120, preexec_fn=small_files,
+    )  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    assert out.stderr.strip() == f"{target}: error: the machine failed: File too large"
+    assert list(target.parent.iterdir()) == []  # no trace, no temporary file
+
+
+def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path: Path) -> None:
+    from cavlc.outputs.tracefile import atomic_write_bytes
+
+    target = tmp_path / "t.csv"
+    stale = tmp_path / ".t.csv.abc123.part"
+    stale.write_bytes(b"half")
+    other = tmp_path / ".u.csv.abc123.part"  # another target's: not ours to remove
+    other.write_bytes(b"half")
+    atomic_write_bytes(target, b"whole")
+    assert target.read_bytes() == b"whole"
+    assert not stale.exists() and other.exists()

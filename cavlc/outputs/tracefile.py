@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from cavlc.errors import CavlcError
+from cavlc.errors import CavlcError, output_error
 
 META_KEY = "cavlc-trace"
 FORMATS = (".csv", ".parquet")
@@ -42,25 +42,78 @@ def trace_format(path: str | Path) -> str:
 
 
 def publish(tmp: Path, target: Path) -> None:
-    """Give ``tmp`` (a ``mkstemp`` file, mode 0600) the usual mode of a new file and rename it to ``target``."""
+    """Give ``tmp`` (a ``mkstemp`` file, mode 0600, written and fsynced) the usual mode of a new file, rename
+    it to ``target`` and fsync the directory, so that the new name survives a crash."""
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, target)
+    _fsync_dir(target.parent)
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # a directory that cannot be opened for reading: the rename stands, unsynced
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def temporary_beside(target: Path) -> tuple[int, Path]:
+    """A new temporary file beside ``target`` (``.NAME.XXXX.part``), first removing those a killed run left
+    there; raises :class:`~cavlc.errors.OutputError` when the directory cannot take it."""
+    for stale in target.parent.glob(f".{glob_escape(target.name)}.*.part"):
+        stale.unlink(missing_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    return fd, Path(tmp)
+
+
+def glob_escape(name: str) -> str:
+    import glob
+
+    return glob.escape(name)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file beside it and a rename."""
+    """Write ``data`` to ``path`` through a temporary file beside it: written, fsynced, then renamed, so that
+    ``path`` holds either its old content or all of ``data``. On any failure the temporary file is
+    removed and the error is an :class:`~cavlc.errors.OutputError` naming the path and the cause (exit 2
+    for a bad path, 3 for a full disk or a file-size limit)."""
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    tmp: Path | None = None
     try:
+        if target.is_dir():
+            raise IsADirectoryError(21, "Is a directory")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = temporary_beside(target)
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
-        publish(Path(tmp), target)
+            handle.flush()
+            os.fsync(handle.fileno())
+        publish(tmp, target)
+    except OSError as exc:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, FileExistsError) and not target.parent.is_dir():
+            exc = NotADirectoryError(20, f"Not a directory: {_file_on_the_way(target)}")
+        raise output_error(path, exc) from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
         raise
+
+
+def _file_on_the_way(target: Path) -> Path:
+    """The first ancestor of ``target`` that exists and is not a directory."""
+    for parent in reversed(target.parents):
+        if parent.exists() and not parent.is_dir():
+            return parent
+    return target.parent
 
 
 def write_trace(path: str | Path, columns: Mapping[str, Sequence[Any]], metadata: Mapping[str, Any]) -> None:
