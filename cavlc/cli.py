@@ -437,14 +437,14 @@ def check(
     """
     import json
 
-    from cavlc.core.records import TRACE_COLUMNS
+    from cavlc.core.records import STATE_COLUMNS
     from cavlc.core.safety import check_trace
     from cavlc.outputs.summary import scenario_from_metadata
     from cavlc.outputs.tracefile import TraceFileError, read_trace
 
     with _bad_input():
         columns, meta = read_trace(trace)
-        missing = [c for c in TRACE_COLUMNS if c not in columns]
+        missing = [c for c in STATE_COLUMNS if c not in columns]  # traces before the safety measures too
         if missing:
             raise TraceFileError(f"{trace}: expected the trace columns {', '.join(missing)}, found none of that name")
         try:

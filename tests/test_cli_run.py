@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cavlc.cli import app
-from cavlc.core.records import TRACE_COLUMNS
+from cavlc.core.records import STATE_COLUMNS, TRACE_COLUMNS
 from cavlc.outputs.tracefile import read_trace, write_trace
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -88,7 +88,7 @@ def test_check_reports_an_overlap_and_exits_1(tmp_path: Path) -> None:
         {**base, "step": 0, "t": 0.0, "vehicle": "TCAV", "role": "TCAV", "lane": 0, "x": 0.0, "y": 3.0},
         {**base, "step": 0, "t": 0.0, "vehicle": "lc0.FHDV1", "role": "FHDV1", "x": -2.0, "y": 3.7},
     ]
-    columns = {c: [r[c] for r in rows] for c in TRACE_COLUMNS}
+    columns = {c: [r[c] for r in rows] for c in STATE_COLUMNS}  # a trace of before the safety measures
     meta = {
         "vehicle_length_m": 4.0,
         "vehicle_width_m": 1.8,

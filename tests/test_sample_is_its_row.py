@@ -91,4 +91,7 @@ def test_a_sample_run_alone_is_its_row_and_its_trace(
     columns, _ = read_trace(trace)
     for name, values in swept.trace_columns().items():
         read = np.asarray(columns[name])
-        assert read.tolist() == values.tolist(), name  # floats compared exactly
+        if values.dtype.kind == "f":  # floats compared exactly, NaN (a safety measure's "none") equal to NaN
+            assert np.array_equal(read.astype(np.float64), values, equal_nan=True), name
+        else:
+            assert read.tolist() == values.tolist(), name

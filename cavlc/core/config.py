@@ -113,6 +113,19 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class SafetyMeasures:
+    """Thresholds of the surrogate safety measures (:mod:`cavlc.core.ssm`, ``docs/model.md`` 8):
+    a value past its threshold is a conflict. The defaults are the SUMO SSM device's
+    (``device.ssm.thresholds``, https://sumo.dlr.de/docs/Simulation/Output/SSM_Device.html);
+    they are not in the paper and do not change a run, only what its summary and rows count."""
+
+    ttc_s: float = 3.0  # time to collision below it [s] (SUMO: TTC < 3.0 s)
+    thw_s: float = 0.5  # time headway below it [s] (SUMO's TGAP: < 0.5 s)
+    drac_mps2: float = 3.0  # deceleration rate to avoid a crash above it [m/s^2] (SUMO: DRAC > 3.0 m/s^2)
+    pet_s: float = 2.0  # post-encroachment time at a merge below it [s] (SUMO: PET < 2.0 s)
+
+
+@dataclass(frozen=True)
 class Weights:
     """MPC weights of J1 (eq. 9) and J2 (eq. 15)."""
 
@@ -370,6 +383,7 @@ class Scenario:
     vehicle: VehicleGeometry = field(default_factory=VehicleGeometry)
     limits: Limits = field(default_factory=Limits)
     safety: Safety = field(default_factory=Safety)
+    safety_measures: SafetyMeasures = field(default_factory=SafetyMeasures)
     weights: Weights = field(default_factory=Weights)
     cooperation: tuple[CooperationProfile, ...] = field(default_factory=builtin_profiles)
     solver: SolverConfig = field(default_factory=SolverConfig)

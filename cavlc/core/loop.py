@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cavlc.core import dynamics
+from cavlc.core import dynamics, ssm
 from cavlc.core.arrays import BoolArray, FloatArray, IntArray, concat, put, take
 from cavlc.core.config import ROLES, CooperationProfile, Scenario
 from cavlc.core.drivers import (
@@ -83,8 +83,8 @@ from cavlc.core.planner import (
 from cavlc.core.qp import QPBackend, SolveStats, make_backend
 from cavlc.core.records import (
     INT_COLUMNS,
+    STATE_COLUMNS,
     TEXT_COLUMNS,
-    TRACE_COLUMNS,
     Event,
     EventKind,
     EventLevel,
@@ -105,7 +105,16 @@ from cavlc.core.traffic import SpeedDraw, draw_speeds, place_chdvs
 DEFAULT_WIDTH = 1024
 #: The fields of a scenario that may differ between the runs of one batch: each run reads its own.
 #: Runs that differ in any other field (a new section too) go to different batches (:func:`batch_key`).
-PER_RUN_FIELDS: tuple[str, ...] = ("name", "description", "traffic", "cav", "lane_changes", "cooperation", "sweep")
+PER_RUN_FIELDS: tuple[str, ...] = (
+    "name",
+    "description",
+    "traffic",
+    "cav",
+    "lane_changes",
+    "cooperation",
+    "safety_measures",  # thresholds of what a run's summary counts: no part of the loop
+    "sweep",
+)
 #: Lateral tolerance for "reached the target lane centre" [m].
 COMPLETION_Y_TOL_M = 0.05
 #: Heading tolerance for "heading ~ 0" at completion [rad].
@@ -1001,7 +1010,7 @@ class _Batch:
             observer = self.observers[i]
             if observer is None:
                 continue
-            rows = tuple(row_of([cols[c][n, v] for c in TRACE_COLUMNS]) for v in range(5))
+            rows = tuple(row_of([cols[c][n, v] for c in STATE_COLUMNS]) for v in range(5))
             effort = {
                 role: QpEffort(int(self.spent[i, r, 0]), int(self.spent[i, r, 1]), float(self.spent[i, r, 2]))
                 for r, role in enumerate(ROLES)
@@ -1034,13 +1043,14 @@ class _Batch:
         return self._results(time.perf_counter() - wall0)
 
     def _results(self, wall: float) -> list[RunResult]:
-        cols = {c: np.concatenate([b[c] for b in self._blocks]) for c in (*TRACE_COLUMNS, "_run")}
+        cols = {c: np.concatenate([b[c] for b in self._blocks]) for c in (*STATE_COLUMNS, "_run")}
         order = np.argsort(cols["_run"], kind="stable")
         cuts = np.searchsorted(cols["_run"][order], np.arange(self.B + 1))
         out = []
         for i, sc in enumerate(self.scs):
             sel = order[cuts[i] : cuts[i + 1]]
-            trace = Trace({c: _typed(c, cols[c][sel]) for c in TRACE_COLUMNS})
+            state = {c: _typed(c, cols[c][sel]) for c in STATE_COLUMNS}
+            trace = Trace({**state, **ssm.per_step(state, sc)})  # the safety measures, once per run
             step = int(self.end_step[i])
             events = tuple(self.events[i])
             out.append(RunResult(sc.name, tuple(self.outcomes[i]), events, trace, step, step * self.tau, wall / self.B))

@@ -29,8 +29,9 @@ EventKind = Literal[
 EventLevel = Literal["info", "warn", "error"]
 OutcomeStatus = Literal["completed", "failed", "aborted", "not_attempted"]
 
-#: Trace columns, one row per vehicle per step (SI units).
-TRACE_COLUMNS: tuple[str, ...] = (
+#: The state columns of a trace, one row per vehicle per step (SI units): what every trace has,
+#: traces written before the surrogate safety measures included, and what ``cavlc check`` needs.
+STATE_COLUMNS: tuple[str, ...] = (
     "step",  # step index
     "t",  # time [s]
     "vehicle",  # vehicle id
@@ -47,6 +48,15 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "slack",  # velocity slack delta of the first predicted step [m/s] (0 if none)
     "status",  # CHDV: solved/relaxed_velocity/relaxed_gap/fallback_input; TCAV: its action
 )
+#: The surrogate safety measures of each row, that vehicle as a follower (:func:`cavlc.core.ssm.per_step`;
+#: NaN where it has no leader, or the measure is undefined).
+SSM_COLUMNS: tuple[str, ...] = (
+    "thw_s",  # time headway to its leader: bumper gap / own speed [s]
+    "ttc_s",  # time to collision: bumper gap / closing speed [s] (NaN when not closing)
+    "drac_mps2",  # deceleration rate to avoid a crash: closing speed^2 / (2 bumper gap) [m/s^2] (0 when not closing)
+)
+#: Trace columns, one row per vehicle per step (SI units): the state, then the safety measures.
+TRACE_COLUMNS: tuple[str, ...] = STATE_COLUMNS + SSM_COLUMNS
 INT_COLUMNS = frozenset({"step", "lane_change", "lane"})
 TEXT_COLUMNS = frozenset({"vehicle", "role", "phase", "status"})
 
@@ -69,7 +79,11 @@ class Event:
 
 @dataclass(frozen=True)
 class VehicleRow:
-    """One vehicle at one step (a trace row)."""
+    """One vehicle at one step (a trace row).
+
+    The safety measures (``SSM_COLUMNS``) are computed once per run from the whole trace: they are
+    NaN in the rows a :class:`StepRecord` carries, and set in the rows of a :class:`Trace`.
+    """
 
     step: int
     t: float
@@ -86,6 +100,9 @@ class VehicleRow:
     heading: float
     slack: float
     status: str
+    thw_s: float = math.nan
+    ttc_s: float = math.nan
+    drac_mps2: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -172,13 +189,13 @@ class Trace:
     def rows(self, where: NDArray[np.bool_] | None = None) -> list[VehicleRow]:
         """The rows (all, or where ``where``) as :class:`VehicleRow`."""
         cols = [self._columns[c] if where is None else self._columns[c][where] for c in TRACE_COLUMNS]
-        return [row_of(values) for values in zip(*cols, strict=True)]
+        return [row_of(values, TRACE_COLUMNS) for values in zip(*cols, strict=True)]
 
 
-def row_of(values: Sequence[Any]) -> VehicleRow:
-    """A :class:`VehicleRow` from one value per trace column (numpy scalars made plain)."""
+def row_of(values: Sequence[Any], names: Sequence[str] = STATE_COLUMNS) -> VehicleRow:
+    """A :class:`VehicleRow` from one value per column of ``names`` (numpy scalars made plain)."""
     plain: dict[str, Any] = {
-        c: v.item() if isinstance(v, np.generic) else v for c, v in zip(TRACE_COLUMNS, values, strict=True)
+        c: v.item() if isinstance(v, np.generic) else v for c, v in zip(names, values, strict=True)
     }
     return VehicleRow(**plain)
 

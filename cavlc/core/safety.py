@@ -1,7 +1,8 @@
 """The independent safety check: from the trace alone.
 
-It reuses no controller code: it reads the trace columns (see
-``cavlc.core.loop.TRACE_COLUMNS``) and the geometry of the scenario, and
+It reuses no controller code: it reads the trace's state columns (see
+``cavlc.core.records.STATE_COLUMNS``: a trace written before the surrogate
+safety measures has them all) and the geometry of the scenario, and
 reports every violation of:
 
 - ``overlap``: two vehicles' rectangles (``length x width``) overlap. Each

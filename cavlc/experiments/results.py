@@ -48,6 +48,16 @@ Columns (SI units; null where a value does not apply):
                            ``safety_brakes`` those whose driver braked to keep out of a buffer
 ``safety_violations``      violations found by :func:`cavlc.core.safety.check_trace`
                            (``overlaps``, ``buffer_contacts``, ``gap_violations`` by kind)
+``min_ttc_s``              least time to collision over the run [s] (:func:`cavlc.core.ssm.run_measures`,
+                           SUMO's definitions, ``docs/model.md`` 8); null: no pair ever closed in
+``min_thw_s``              least time headway, bumper gap over the follower's speed [s]
+``max_drac_mps2``          largest deceleration rate to avoid a crash [m/s^2]; 0: no pair closed in
+``min_pet_s``              least post-encroachment time at a lane change's merge [s]; null: no merge
+``ttc_below_s``            time in which some pair had a TTC below ``safety_measures.ttc`` [s]
+                           (steps times tau; 0.0: never); ``thw_below_s`` likewise for the THW
+                           (``safety_measures.thw``), ``drac_above_s`` for a DRAC above
+                           ``safety_measures.drac``
+``pet_below``              lane changes whose merge's PET is below ``safety_measures.pet``
 ``error``                  the exception text of an error row
 =========================  ==========================================================
 """
@@ -122,6 +132,14 @@ def results_schema(axis_fields: Sequence[str], prov: dict[str, Any] | None = Non
         ("overlaps", i64),
         ("buffer_contacts", i64),
         ("gap_violations", i64),
+        ("min_ttc_s", f64),
+        ("min_thw_s", f64),
+        ("max_drac_mps2", f64),
+        ("min_pet_s", f64),
+        ("ttc_below_s", f64),
+        ("thw_below_s", f64),
+        ("drac_above_s", f64),
+        ("pet_below", i64),
         ("error", s),
     ]
     meta = {b"cavlc.axes": json.dumps(list(axis_fields)).encode()}

@@ -21,6 +21,7 @@ from cavlc.core.config import Scenario
 from cavlc.core.loop import run_batch as run_closed_loop
 from cavlc.core.records import RunResult
 from cavlc.core.safety import check_trace
+from cavlc.core.ssm import RunMeasures, run_measures
 from cavlc.experiments.plan import SampleSpec, SweepPlan, sample_scenario
 
 Row = dict[str, Any]
@@ -28,6 +29,10 @@ Row = dict[str, Any]
 
 def _num(x: float) -> float | None:
     return None if math.isnan(x) else float(x)
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
 
 
 def coordinates(plan: SweepPlan, spec: SampleSpec) -> Row:
@@ -90,13 +95,30 @@ def outcome_columns(result: RunResult, violations: dict[str, int]) -> Row:
     }
 
 
+def measure_columns(m: RunMeasures) -> Row:
+    """The surrogate safety measure columns of a run (see the column docs in :mod:`results`)."""
+    return {
+        "min_ttc_s": _finite(m.min_ttc_s),
+        "min_thw_s": _finite(m.min_thw_s),
+        "max_drac_mps2": _finite(m.max_drac_mps2),
+        "min_pet_s": _finite(m.min_pet_s),
+        "ttc_below_s": float(m.ttc_below_s),
+        "thw_below_s": float(m.thw_below_s),
+        "drac_above_s": float(m.drac_above_s),
+        "pet_below": int(m.pet_below),
+    }
+
+
 def _outcome_row(row: Row, scenario: Scenario, result: RunResult) -> Row:
-    """``row`` completed with the outcome of ``result`` and the safety check of its trace."""
-    report = check_trace(result.trace_columns(), scenario)
+    """``row`` completed with the outcome of ``result``, the safety check of its trace and its
+    surrogate safety measures."""
+    columns = result.trace_columns()
+    report = check_trace(columns, scenario)
     kinds: dict[str, int] = {}
     for v in report.violations:
         kinds[v.kind] = kinds.get(v.kind, 0) + 1
     row.update(outcome_columns(result, kinds))
+    row.update(measure_columns(run_measures(columns, scenario)))
     return row
 
 

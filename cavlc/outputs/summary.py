@@ -16,6 +16,7 @@ from cavlc.core import config
 from cavlc.core.config import ROLES
 from cavlc.core.records import RunResult
 from cavlc.core.safety import SafetyReport
+from cavlc.core.ssm import pet, run_measures
 from cavlc.core.traffic import draw_speeds
 from cavlc.provenance import document_hash, provenance
 
@@ -77,6 +78,41 @@ def scenario_from_metadata(meta: dict[str, Any]) -> config.Scenario:
 def _num(value: float) -> float | None:
     """JSON has no NaN: a missing number is null."""
     return None if math.isnan(value) else float(value)
+
+
+def _finite(value: float) -> float | None:
+    """JSON has no NaN and no infinity: a measure that is undefined (or infinite) is null."""
+    return float(value) if math.isfinite(value) else None
+
+
+def safety_measures_dict(scenario: config.Scenario, result: RunResult) -> dict[str, Any]:
+    """The run's surrogate safety measures (:func:`cavlc.core.ssm.run_measures`, null where undefined),
+    their thresholds (``scenario.safety_measures``) and each lane change's merge (:func:`cavlc.core.ssm.pet`)."""
+    columns = result.trace_columns()
+    m = run_measures(columns, scenario)
+    thr = scenario.safety_measures
+    return {
+        "min_ttc_s": _finite(m.min_ttc_s),
+        "min_thw_s": _finite(m.min_thw_s),
+        "max_drac_mps2": _finite(m.max_drac_mps2),
+        "min_pet_s": _finite(m.min_pet_s),
+        "ttc_below_s": m.ttc_below_s,
+        "thw_below_s": m.thw_below_s,
+        "drac_above_s": m.drac_above_s,
+        "pet_below": m.pet_below,
+        "thresholds": {"ttc_s": thr.ttc_s, "thw_s": thr.thw_s, "drac_mps2": thr.drac_mps2, "pet_s": thr.pet_s},
+        "merges": [
+            {
+                "lane_change": p.lane_change,
+                "t_merge_s": _finite(p.t_merge_s),
+                "x_merge_m": _finite(p.x_merge_m),
+                "pet_s": _finite(p.pet_s),
+                "pet_phdv1_s": _finite(p.phdv1_s),
+                "pet_fhdv1_s": _finite(p.fhdv1_s),
+            }
+            for p in pet(columns, scenario)
+        ],
+    }
 
 
 def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyReport) -> dict[str, Any]:
@@ -143,6 +179,7 @@ def summary_dict(scenario: config.Scenario, result: RunResult, safety: SafetyRep
                 for v in safety.violations
             ],
         },
+        "safety_measures": safety_measures_dict(scenario, result),
         "provenance": run_provenance(scenario),
     }
 
@@ -216,4 +253,18 @@ def summary_table(summary: dict[str, Any]) -> str:
     )
     safety = summary["safety"]
     lines.append(f"safety check: {'ok' if safety['ok'] else 'VIOLATIONS'}: {safety['summary']}")
+    lines.append(safety_measures_line(summary["safety_measures"]))
     return "\n".join(lines)
+
+
+def safety_measures_line(ssm: dict[str, Any]) -> str:
+    """One line of the surrogate safety measures (:func:`safety_measures_dict`) against their thresholds."""
+    thr = ssm["thresholds"]
+    merges = len(ssm["merges"])
+    return (
+        f"safety measures: min TTC {_cell(ssm['min_ttc_s'])} s (threshold {thr['ttc_s']:g} s, "
+        f"{ssm['ttc_below_s']:.1f} s below), min THW {_cell(ssm['min_thw_s'])} s (threshold {thr['thw_s']:g} s, "
+        f"{ssm['thw_below_s']:.1f} s below), max DRAC {_cell(ssm['max_drac_mps2'])} m/s^2 (threshold "
+        f"{thr['drac_mps2']:g} m/s^2, {ssm['drac_above_s']:.1f} s above), min PET {_cell(ssm['min_pet_s'])} s "
+        f"(threshold {thr['pet_s']:g} s, {ssm['pet_below']} of {merges} lane changes below)"
+    )

@@ -65,6 +65,14 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
         positive(("limits", key), value, "m/s^2")
     for key, value in (("l1", s.safety.l1_m), ("l2", s.safety.l2_m)):
         positive(("safety", key), value, "m")
+    sm = s.safety_measures
+    for key, value, unit in (
+        ("ttc", sm.ttc_s, "s"),
+        ("thw", sm.thw_s, "s"),
+        ("drac", sm.drac_mps2, "m/s^2"),
+        ("pet", sm.pet_s, "s"),
+    ):
+        positive(("safety_measures", key), value, unit)
     for f in dataclasses.fields(s.weights):
         if getattr(s.weights, f.name) < 0:
             bad(("weights", f.metadata.get("key", f.name)), "a value >= 0", f"{getattr(s.weights, f.name):g}")

@@ -65,7 +65,7 @@ def identical(a: RunResult, b: RunResult, with_events: bool = True) -> None:
     ca, cb = a.trace_columns(), b.trace_columns()
     assert list(ca) == list(cb)
     for c in ca:
-        assert ca[c].dtype == cb[c].dtype and np.array_equal(ca[c], cb[c]), c
+        assert ca[c].dtype == cb[c].dtype and np.array_equal(ca[c], cb[c], equal_nan=ca[c].dtype.kind == "f"), c
 
 
 def tcav_fallbacks(r: RunResult) -> int:

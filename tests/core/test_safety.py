@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from core_helpers import scenario
 
-from cavlc.core.records import TRACE_COLUMNS
+from cavlc.core.records import STATE_COLUMNS
 from cavlc.core.safety import check_trace
 
 SC = scenario()
@@ -24,7 +24,7 @@ def trace(rows: list[dict]) -> dict[str, list]:  # type: ignore[type-arg]
         "t": 0.0,
     }
     full = [{**base, **r} for r in rows]
-    return {c: [r[c] for r in full] for c in TRACE_COLUMNS}
+    return {c: [r[c] for r in full] for c in STATE_COLUMNS}  # the check needs no safety measures
 
 
 def vehicle(step: int, vid: str, role: str, x: float, y: float, **kw: object) -> dict:  # type: ignore[type-arg]
