@@ -107,14 +107,17 @@ def summarize_sweep(
     errors = sum(1 for e in cols["error"] if e is not None)
     collisions = sum(v.collisions for v in variants)
     violating = sum(1 for x in cols["safety_violations"] if x)
+    requested = requested_outcomes(cols, names, plan.sweep.report)
+    paired = paired_comparisons(cols, names)
     paths: list[Path] = []
     if figures and table.num_rows:
         from cavlc.experiments.figures import sweep_figures
 
         values = [a.values for a in plan.sweep.axes]
-        paths = sweep_figures(out, cells, variants, axes, values, max_time)
-    requested = requested_outcomes(cols, names, plan.sweep.report)
-    paired = paired_comparisons(cols, names)
+        paths = sweep_figures(
+            out, cells, variants, axes, values, max_time,
+            name=plan.base.name, paper=paper_of_sweep(plan.base.name), paired=paired,
+        )  # fmt: skip
     summary = SweepSummary(
         plan, cells, variants, errors, collisions, paths, violating, table.num_rows, requested, paired=paired
     )
@@ -368,6 +371,24 @@ PAPER: dict[str, dict[str, float | None]] = {
 }
 
 
+#: Which of the paper's numbers each shipped sweep reproduces: sweep name -> (key of :data:`PAPER`, the
+#: headline of :class:`VariantSummary` it is).
+PAPER_OF_SWEEP: dict[str, tuple[str, str]] = {
+    "fig7_feasibility": ("feasibility", "feasible_within_wait"),
+    "fig9_bilane": ("bilane_share_over_10s", "samples_over_10s_or_failed"),
+    "fig10_location": ("location_share_within_10s", "samples_within_10s"),
+}
+
+
+def paper_of_sweep(name: str) -> dict[str, dict[str, float | None]]:
+    """The paper's numbers a sweep's figures mark, ``{headline: {variant: value}}`` (empty for a sweep that
+    reproduces none of them)."""
+    if name not in PAPER_OF_SWEEP:
+        return {}
+    key, headline = PAPER_OF_SWEEP[name]
+    return {headline: {v: p for v, p in PAPER[key].items() if p is not None}}
+
+
 #: The paper's orderings checked pair by pair: (sweep, figure, outcome, variants from the highest down);
 #: each adjacent pair is one ordering.
 ORDERINGS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
@@ -473,6 +494,7 @@ def reproduction_summary(fig7: SweepSummary, fig9: SweepSummary, fig10: SweepSum
             "trace check, over every sample of the three sweeps",
         },
         "grids": {s.plan.base.name: grid_text(s.plan) for s in (fig7, fig9, fig10)},
+        "samples_per_cell": {s.plan.base.name: s.plan.sweep.samples for s in (fig7, fig9, fig10)},
         "comfort": {s.plan.base.name: comfort_summary(s) for s in (fig7, fig9, fig10)},
     }
 
@@ -730,9 +752,29 @@ def _cmp(ours: float | None, ci: Sequence[float], paper: float | None) -> str:
     return f"{p} | {o} | {d}"
 
 
+def fit_marks(doc: dict[str, Any]) -> dict[tuple[str, str], str]:
+    """(key of summary.json, pattern) -> "calibrated" or "reading chosen by fit", for the numbers the
+    calibration or the choice of a reading fitted, where this run answers those readings as the shipped
+    sweeps do."""
+    shipped = _shipped_readings(doc)
+    marks: dict[tuple[str, str], str] = {}
+    if shipped["headway"] and shipped["inactive_range"]:
+        marks.update({("feasibility", n): "calibrated" for n in ("0%", "100%")})
+    if shipped["fifty_percent"]:
+        marks.update({("bilane_share_over_10s", n): "reading chosen by fit" for n in ("50/50", "50/100")})
+    return marks
+
+
 def reproduction_report(
-    doc: dict[str, Any], sweeps: Sequence[tuple[str, SweepSummary]], *, quick_run: bool, wall_time_s: float
+    doc: dict[str, Any],
+    sweeps: Sequence[tuple[str, SweepSummary]],
+    *,
+    quick_run: bool,
+    wall_time_s: float,
+    figures: Sequence[Path] = (),
 ) -> str:
+    """Markdown of a reproduction; ``figures``: its own (:func:`cavlc.experiments.figures.reproduction_figure`),
+    linked by file name under the table."""
     shipped = _shipped_readings(doc)
     lines = [
         "# Reproduction of Du et al. (TRB 2021): our numbers beside the paper's",
@@ -782,16 +824,20 @@ def reproduction_report(
         "bilane_share_over_10s": "bi-lane, share > 10 s or failed, {}",
         "location_share_within_10s": "location, share completed within 10 s, {}",
     }
+    marks = fit_marks(doc)
     for key, label in labels.items():
         for name, paper in PAPER[key].items():
-            fitted = shipped["headway"] and shipped["inactive_range"]
-            mark = " *calibrated*" if fitted and key == "feasibility" and name in ("0%", "100%") else ""
-            if shipped["fifty_percent"] and key == "bilane_share_over_10s" and name in ("50/50", "50/100"):
-                mark = " *reading chosen by fit*"
+            mark = f" *{marks[(key, name)]}*" if (key, name) in marks else ""
             lines.append(f"| {label.format(name)}{mark} | {_cmp(doc[key][name], doc['intervals'][key][name], paper)} |")
     lines += [
         f"| collisions (safety violations, step by step) | 0 (claimed) | {doc['collisions']} | |",
         "",
+        *(
+            line
+            for p in figures
+            if p.suffix == ".png"
+            for line in (f"![{p.stem}]({p.name})", f"([SVG]({p.stem}.svg))", "")
+        ),
         "Rows marked *calibrated* were calibrated toward (not necessarily reached), the rows of the reading "
         "chosen by fit depend on that choice; all others are predictions. Samples with any safety violation "
         "(the independent check, step by step): "

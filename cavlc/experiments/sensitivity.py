@@ -111,8 +111,21 @@ def table(rows: Sequence[Row]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(out: Path, rows: Sequence[Row], *, title: str) -> list[Path]:
-    """A panel per headline number but first-try feasibility (:func:`cavlc.experiments.figures.sensitivity_figure`)."""
+def samples_caption(doc: dict[str, Any]) -> str:
+    """What each number of the study rests on, from the baseline reproduction's summary.json:
+    ``"each number a share of 160 samples (10 per cell)"``."""
+    ns = sorted({int(v) for per in doc.get("n", {}).values() for v in per.values()})
+    per_cell = sorted(set(doc.get("samples_per_cell", {}).values()))
+    if not ns:
+        return ""
+    n = f"{ns[0]}" if len(ns) == 1 else f"{ns[0]}-{ns[-1]}"
+    cells = f" ({', '.join(str(k) for k in per_cell)} per cell)" if per_cell else ""
+    return f"each number a share of {n} samples{cells}; baseline dashed, the paper's value red"
+
+
+def figure(out: Path, rows: Sequence[Row], *, title: str, caption: str = "") -> list[Path]:
+    """A panel per headline number but first-try feasibility (:func:`cavlc.experiments.figures.sensitivity_figure`);
+    ``caption``: a line under the title (:func:`samples_caption`)."""
     from cavlc.experiments.figures import sensitivity_figure
 
     base = next(r for r in rows if r.baseline).numbers
@@ -122,4 +135,4 @@ def figure(out: Path, rows: Sequence[Row], *, title: str) -> list[Path]:
         if not key.startswith("first try")
     ]
     labels = ["baseline" if r.baseline else f"{r.reading}: {r.choice}" for r in rows]
-    return sensitivity_figure(out, labels, panels, title=title)
+    return sensitivity_figure(out, labels, panels, title=title, caption=caption)

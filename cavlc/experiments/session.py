@@ -21,6 +21,7 @@ from cavlc.experiments.progress import progress_for
 from cavlc.experiments.readings import READINGS
 from cavlc.experiments.report import (
     SweepSummary,
+    fit_marks,
     grid_text,
     plans_for_reproduction,
     reproduction_report,
@@ -176,7 +177,7 @@ def sensitivity(
     doc["provenance"] = _provenance_of(base)
     (out / "sensitivity.json").write_text(json.dumps(doc, indent=2) + "\n")
     title = f"cavlc reproduce --sensitivity{' --quick' if quick_run else ''} (baseline: {preset_name or 'shipped'})"
-    figures = study.figure(out, rows, title=title)
+    figures = study.figure(out, rows, title=title, caption=study.samples_caption(base_doc))
     (out / "sensitivity.md").write_text(
         with_markdown_line(
             f"# Sensitivity of the headline numbers to the readings\n\n{title}; one reading at a time away from "
@@ -221,7 +222,10 @@ def reproduce(
     doc["provenance"] = _provenance_of(dict(summaries))
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
-    report = reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall)
+    from cavlc.experiments.figures import reproduction_figure
+
+    figures = reproduction_figure(out, doc, marks=fit_marks(doc))
+    report = reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall, figures=figures)
     (out / "report.md").write_text(with_markdown_line(report, doc["provenance"]))
     echo = run.echo
     echo(f"reproduction ({'quick' if quick_run else 'full'}) in {wall:.1f} s: {out / 'report.md'}")
