@@ -177,7 +177,7 @@ def _bad_input() -> Iterator[None]:
     except CavlcError as exc:
         text = str(exc)
         typer.echo(text if "error:" in text else f"error: {text}", err=True)
-        raise typer.Exit(EXIT_BAD_INPUT) from None
+        raise typer.Exit(exc.exit_code) from None
 
 
 def _split_sets(items: list[str] | None) -> tuple[list[tuple[str, str]], list[Diagnostic]]:
@@ -440,10 +440,11 @@ def check(
     from cavlc.core.records import STATE_COLUMNS
     from cavlc.core.safety import check_trace
     from cavlc.outputs.summary import scenario_from_metadata
-    from cavlc.outputs.tracefile import TraceFileError, read_trace
+    from cavlc.outputs.tracefile import TraceFileError, check_trace_values, read_trace
 
     with _bad_input():
         columns, meta = read_trace(trace)
+        check_trace_values(trace, columns, meta)  # a NaN position would hide an overlap: exit 2, not "safe"
         missing = [c for c in STATE_COLUMNS if c not in columns]  # traces before the safety measures too
         if missing:
             raise TraceFileError(f"{trace}: expected the trace columns {', '.join(missing)}, found none of that name")
@@ -556,11 +557,11 @@ def _sweep_errors(out: Path | None = None, where: Path | None = None) -> Iterato
             except SweepError as exc:
                 typer.echo(f"{where}: error: {exc}" if where else f"error: {exc}", err=True)
                 raise typer.Exit(EXIT_BAD_INPUT) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated: 143)
         if out is None:
             raise
         typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
-        raise typer.Exit(EXIT_INTERRUPTED) from None
+        raise typer.Exit(getattr(exc, "exit_code", EXIT_INTERRUPTED)) from None
 
 
 @app.command(cls=_PlainCommand)
@@ -726,9 +727,16 @@ def schema() -> None:
 
 
 def main() -> None:
-    """Entry point of the console script."""
+    """Entry point of the console script: SIGTERM unwinds as Ctrl-C does (outputs written only when
+    complete, temporary files removed, workers stopped), exit 143 (Ctrl-C: 130)."""
+    from cavlc.errors import terminate_as_interrupt
+
+    terminate_as_interrupt()
     try:
         app()
     except CavlcError as exc:
         typer.echo(str(exc), err=True)
-        raise SystemExit(EXIT_BAD_INPUT) from None
+        raise SystemExit(exc.exit_code) from None
+    except KeyboardInterrupt as exc:
+        typer.echo("interrupted", err=True)
+        raise SystemExit(getattr(exc, "exit_code", EXIT_INTERRUPTED)) from None

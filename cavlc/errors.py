@@ -88,3 +88,24 @@ class ScenarioWarning(UserWarning):
     """Something in a valid scenario file that may not mean what its author meant (a bare number in a
     speed field, read in m/s). Its message is ``file:line:column: warning: field: ...``; the command line
     prints it on stderr, a script sees it through :mod:`warnings`."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread where cavlc asked for it (:func:`terminate_as_interrupt`), so that
+    it unwinds as Ctrl-C does: finished work kept, temporary files removed, workers stopped; exit 143."""
+
+    exit_code = 143
+
+
+def terminate_as_interrupt() -> None:
+    """From now on SIGTERM raises :class:`Terminated` in the main thread (a no-op elsewhere)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, handler)

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cavlc.core.loop import DEFAULT_WIDTH
+from cavlc.errors import terminate_as_interrupt
 from cavlc.experiments.plan import SampleSpec, SweepError, SweepPlan
 from cavlc.experiments.results import ResultsDir, missing
 from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_process
@@ -199,6 +200,7 @@ def run_sweep(
         executor, name = _pool_executor(workers, context), f"{workers} processes"
     errors = 0
     progress.start(plan.n_samples, skipped)
+    terminate_as_interrupt()  # SIGTERM unwinds as Ctrl-C: the finished parts kept, the workers stopped
     try:
         for rows in executor(plan, batches):
             results.write_part(rows)
@@ -260,7 +262,7 @@ def _pool_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], workers: int
     pending = list(range(len(batches)))  # batch numbers not yet finished, in order
     restarts = 0
     while pending:
-        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=init_process, initargs=(plan,))
+        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=init_worker, initargs=(plan, os.getpid()))
         queue = list(pending)
         running: dict[Future[list[Row]], int] = {}
         broken = False
@@ -290,6 +292,49 @@ def _pool_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], workers: int
                     f"worker processes died {restarts} times; the finished parts are kept: "
                     "run again with --resume to complete the sweep"
                 )
+
+
+#: How often a pool worker checks that the process that started the sweep is still there [s].
+ORPHAN_CHECK_S = 1.0
+
+
+def init_worker(plan: SweepPlan, parent_pid: int) -> None:
+    """Pool initializer: :func:`cavlc.experiments.worker.init_process`, and a watch on the sweep's process.
+
+    A worker is the fork server's child, not the sweep's: when the sweep's process is killed (SIGKILL,
+    nothing runs its clean-up), its workers would go on with their batches, and the fork server and the
+    resource tracker, which they keep open, with them. The watch ends the worker within
+    :data:`ORPHAN_CHECK_S` of the sweep's process going; the fork server and the tracker then see their
+    last users gone and end too.
+    """
+    import threading
+
+    init_process(plan)
+
+    def watch() -> None:
+        while _alive(parent_pid):
+            time.sleep(ORPHAN_CHECK_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="cavlc-orphan-watch", daemon=True).start()
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs: not gone, and not a zombie (a killed process its own parent has not
+    reaped yet still answers ``kill(pid, 0)``)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # the pid was taken by another user's process: ours is gone
+            return False
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
 
 
 def _stop_pool(pool: Any, *, kill: bool) -> None:

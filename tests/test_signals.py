@@ -1,0 +1,104 @@
+"""Signals end cleanly (issue 16, point 4): SIGTERM or SIGINT during a sweep keeps the finished parts,
+leaves nothing half-written and no process behind, exits 143 or 130, and ``--resume`` then gives the same
+``results.parquet`` as an uninterrupted run; after a SIGKILL of the sweep's process, its workers, the fork
+server and the resource tracker end by themselves."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+#: fig10 with 2 samples a cell: 256 runs, a few seconds on two workers, parts written as it goes.
+SWEEP = ["sweep", "fig10_location", "-j", "2", "--set", "sweep.samples=2"]
+
+
+def start(out: Path) -> subprocess.Popen[str]:
+    """The sweep in a session of its own, so that every process it starts can be found."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "cavlc", *SWEEP, "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+
+
+def session_processes(sid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # field 6 of stat: the session id
+            out.append(int(entry.name))
+    return out
+
+
+def wait_for_parts(out: Path, proc: subprocess.Popen[str], timeout: float = 60) -> None:
+    t0 = time.monotonic()
+    while not list((out / "parts").glob("part-*.parquet")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout
+        time.sleep(0.05)
+
+
+def gone_within(sid: int, seconds: float) -> list[int]:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        left = session_processes(sid)
+        if not left:
+            return []
+        time.sleep(0.1)
+    return session_processes(sid)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("whole")
+    done = subprocess.run(
+        [sys.executable, "-m", "cavlc", *SWEEP, "--out", str(out)], cwd=ROOT, capture_output=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    return out / "results.parquet"
+
+
+@pytest.mark.parametrize(("signum", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["TERM", "INT"])
+def test_a_signal_keeps_the_parts_and_resume_completes_them(
+    tmp_path: Path, uninterrupted: Path, signum: int, code: int
+) -> None:
+    out = tmp_path / "sweep"
+    proc = start(out)
+    wait_for_parts(out, proc)
+    os.kill(proc.pid, signum)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    assert "the finished parts are kept" in err
+    assert gone_within(proc.pid, 5) == []
+    assert list(out.rglob("*.tmp")) == [] and list(out.rglob("*.part")) == []
+    assert not (out / "results.parquet").exists()
+    resumed = subprocess.run(
+        [sys.executable, "-m", "cavlc", *SWEEP, "--out", str(out), "--resume"],
+        cwd=ROOT,
+        capture_output=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert pq.read_table(out / "results.parquet").equals(pq.read_table(uninterrupted))
+
+
+def test_after_a_sigkill_no_process_of_the_sweep_is_left(tmp_path: Path) -> None:
+    proc = start(tmp_path / "sweep")
+    wait_for_parts(tmp_path / "sweep", proc)
+    assert len(session_processes(proc.pid)) >= 4  # the sweep, the tracker, the fork server, its workers
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    assert gone_within(proc.pid, 10) == []
