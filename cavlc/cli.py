@@ -478,6 +478,41 @@ def check(
         raise typer.Exit(EXIT_FINDING)
 
 
+@app.command(cls=_PlainCommand)
+def export(
+    trace: Annotated[Path, typer.Argument(metavar="TRACE", help="A trace written by 'cavlc run --trace'.")],
+    out: Annotated[Path, typer.Argument(metavar="OUT", help="The file to write (.xml); replaced if it exists.")],
+    to: Annotated[
+        str,
+        typer.Option("--to", help="The format: sumo-fcd or commonroad (see above).", metavar="FORMAT"),
+    ],
+) -> None:
+    """Export a trace for outside tools to read and check: SUMO floating car data or a CommonRoad scenario.
+
+    sumo-fcd: SUMO's --fcd-output XML, one timestep per step, per vehicle id, x, y of the front bumper's
+    centre (cavlc's x, y are the vehicle's centre), angle in degrees clockwise from north (90 along the
+    road), type (the role), speed (v / cos(heading)), pos (from the road's start), lane (road_K, the lane
+    nearest the vehicle's centre), slope 0. Leaves out: the network (no .net.xml: the road, edge 'road', runs
+    along x, lane K centred at y = K * lane width, as in the trace), accelerations, the CHDVs' controls.
+
+    commonroad: a CommonRoad scenario (2020a XML, written by commonroad-io: pip install "cavlc[commonroad]"):
+    straight lanelets of the road's lane width covering the run, each vehicle a dynamic obstacle (a rectangle
+    at its centre, heading, speed, acceleration; ids printed), the TCAV's task as the planning problem.
+    Leaves out: the controls, phases and QP statuses; vehicles that enter after step 0 make a file
+    commonroad-io reads but CommonRoad's XSD rejects. docs/export.md has the details.
+
+    Exit code 0 when written, 2 for bad input (an unknown format, a file that is not a trace, an output
+    that cannot be written, commonroad without its extra), 3 when the machine fails (a full disk); nothing
+    is written then.
+    """
+    from cavlc.outputs.export import export_trace
+
+    with _bad_input():
+        lines = export_trace(trace, to, out)
+    for line in lines:
+        typer.echo(line)
+
+
 def _load_sweep(sweep_file: Path, sets: list[str] | None = None, preset: str | None = None) -> Scenario:
     """A sweep file's scenario (or a shipped one's, by name) with the ``--set`` overrides and the preset;
     exit 2 on bad input or a file without a sweep section."""
