@@ -259,7 +259,9 @@ def test_a_sweep_records_the_provenance_and_resumes_whatever_it_is(
 def test_resuming_parts_written_under_another_provenance(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, argv: list[str]
 ) -> None:
-    """Parts of a run with another provenance (or none, from before it) are resumed and compacted."""
+    """Parts of a run with another provenance (or none in sweep.json, from before it) are resumed and
+    compacted; a part without a seal (written before parts were sealed) is not trusted: its samples run
+    again (tests/test_resume_integrity.py)."""
     path = tmp_path / "tiny.yaml"
     path.write_text(TINY)
     plan = plan_sweep(load_scenario(path))
@@ -272,10 +274,17 @@ def test_resuming_parts_written_under_another_provenance(
     old.write_text(json.dumps({k: v for k, v in json.loads(old.read_text()).items() if k != "provenance"}))
     from cavlc.experiments.results import results_schema, rows_to_table
 
-    pq.write_table(rows_to_table(rows[3:5], results_schema(plan.axis_fields)), out / "parts" / "part-00001.parquet")
+    monkeypatch.setattr(sys, "argv", ["cavlc", "sweep", "an", "earlier", "run"])
+    other = ResultsDir(out, plan)  # another provenance, sealed as every part is
+    other._next_part = 1
+    other.write_part(rows[3:5])
+    unsealed = out / "parts" / "part-00002.parquet"  # as written before parts were sealed
+    pq.write_table(rows_to_table(rows[5:6], results_schema(plan.axis_fields)), unsealed)
     monkeypatch.setattr(sys, "argv", ["cavlc", "sweep", "--resume", "elsewhere"])
     second = ResultsDir(out, plan)
     assert second.open(resume=True) == set(range(5))
+    assert second.dropped == ["part-00002.parquet: not sealed (written before parts were)"]
+    assert not unsealed.exists()
     second.write_part(rows[5:])
     assert second.compact() == plan.n_samples
     assert read_provenance(second.results_file) == second.provenance

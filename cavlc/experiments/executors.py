@@ -89,6 +89,7 @@ class SweepRun:
     wall_time_s: float
     executor: str
     rows: int = 0  # in results.parquet
+    dropped: tuple[str, ...] = ()  # parts a resume did not trust, with why (their samples ran again)
 
     @functools.cached_property
     def results(self) -> Any:
@@ -218,6 +219,7 @@ def run_sweep(
         wall_time_s=time.perf_counter() - t0,
         executor=name,
         rows=n_rows,
+        dropped=tuple(results.dropped),
     )
 
 

@@ -64,6 +64,7 @@ Columns (SI units; null where a value does not apply):
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -76,9 +77,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from cavlc.core.config import Scenario
+from cavlc.errors import output_error
 from cavlc.experiments.plan import SweepError, SweepPlan
 from cavlc.experiments.worker import Row
 from cavlc.outputs.summary import scenario_hash
+from cavlc.outputs.tracefile import durable_replace
 from cavlc.provenance import provenance
 
 FORMAT_VERSION = 1
@@ -86,6 +89,8 @@ ROW_GROUP = 4096
 _PART = re.compile(r"^part-(\d+)\.parquet$")
 #: Key of the provenance (JSON) in the schema metadata of the parts and of ``results.parquet``.
 PROVENANCE_KEY = b"cavlc.provenance"
+#: Key of a part's seal (JSON: the sweep's hash, its row count and the SHA-256 of its rows) in its metadata.
+PART_KEY = b"cavlc.part"
 
 
 def results_schema(axis_fields: Sequence[str], prov: dict[str, Any] | None = None) -> pa.Schema:
@@ -181,6 +186,8 @@ class ResultsDir:
             "variants": [v.name for v in plan.sweep.variants],
         }
         self._next_part = 0
+        #: parts a resume found untrusted and removed (their samples run again), with the reason
+        self.dropped: list[str] = []
 
     @property
     def results_file(self) -> Path:
@@ -199,6 +206,8 @@ class ResultsDir:
                 found = json.loads(meta.read_text())
             except (OSError, ValueError) as exc:
                 raise SweepError(f"{meta}: expected a sweep identity (JSON), found an unreadable file: {exc}") from None
+            if not isinstance(found, dict):
+                raise SweepError(f"{meta}: expected a sweep identity (a JSON object), found {type(found).__name__}")
             if found.get("sweep_hash") != self.identity["sweep_hash"]:
                 raise SweepError(
                     f"{self.path}: expected results of sweep {self.identity['sweep']!r} "
@@ -216,15 +225,24 @@ class ResultsDir:
                 earlier += [found["provenance"]] if "provenance" in found else []
         elif resume and self._part_files():
             raise SweepError(f"{self.path}: expected sweep.json beside the parts to resume, found none")
+        elif not resume and self._part_files():
+            raise SweepError(
+                f"{self.path}: expected an empty results directory, found parts without sweep.json (of an unknown "
+                "sweep); use another --out directory"
+            )
         self.parts.mkdir(parents=True, exist_ok=True)
-        for stale in self.parts.glob(".part-*.tmp"):  # a part being written when a run was killed
-            stale.unlink(missing_ok=True)
+        for stale in (
+            *self.parts.glob(".part-*"),
+            *self.path.glob(".sweep.json.*"),
+            *self.path.glob(".results.parquet.*"),
+        ):
+            stale.unlink(missing_ok=True)  # a file being written when a run was killed
         record = {**self.identity, "provenance": self.provenance}
         if earlier:
             record["earlier_provenance"] = earlier
         _atomic_write_text(meta, json.dumps(record, indent=2) + "\n")
-        files = self._part_files()
-        self._next_part = 1 + max((int(_PART.match(f.name)[1]) for f in files), default=-1)  # type: ignore[index]
+        files = self._trusted_parts() if resume else self._part_files()
+        self._next_part = 1 + max((int(_PART.match(f.name)[1]) for f in self._part_files()), default=-1)  # type: ignore[index]
         if not resume:
             return set()
         done: set[int] = set()
@@ -238,14 +256,58 @@ class ResultsDir:
         return sorted(p for p in self.parts.iterdir() if _PART.match(p.name))
 
     def write_part(self, rows: Sequence[Row]) -> Path:
-        """Write one batch's rows as the next part, atomically."""
+        """Write one batch's rows as the next part, sealed (:func:`part_seal`), fsynced and renamed into
+        place: a part is whole or absent."""
+        from cavlc.outputs.tracefile import atomic_write_bytes
+
         table = rows_to_table(sorted(rows, key=lambda r: int(r["index"])), self.schema)
+        seal = part_seal(table, str(self.identity["sweep_hash"]))
+        table = table.replace_schema_metadata({**(self.schema.metadata or {}), PART_KEY: json.dumps(seal).encode()})
         target = self.parts / f"part-{self._next_part:05d}.parquet"
         self._next_part += 1
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, target)
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink)
+        atomic_write_bytes(target, sink.getvalue().to_pybytes())
         return target
+
+    def _trusted_parts(self) -> list[Path]:
+        """The parts a resume may keep: each readable, sealed for this sweep, its rows as sealed and its
+        indices in the plan. The others (a crash's truncated or empty file, flipped bits, another sweep's
+        part) are removed, so that their samples run again; ``self.dropped`` says which and why."""
+        kept: list[Path] = []
+        for f in self._part_files():
+            reason = self._part_problem(f)
+            if reason is None:
+                kept.append(f)
+                continue
+            self.dropped.append(f"{f.name}: {reason}")
+            f.unlink(missing_ok=True)
+        return kept
+
+    def _part_problem(self, path: Path) -> str | None:
+        try:
+            table = pq.ParquetFile(path).read(use_threads=False)
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            return f"unreadable ({type(exc).__name__})"
+        raw = (table.schema.metadata or {}).get(PART_KEY)
+        if raw is None:
+            return "not sealed (written before parts were)"
+        try:
+            seal = json.loads(raw)
+        except ValueError:
+            return "its seal is not JSON"
+        if not isinstance(seal, dict) or seal.get("sweep_hash") != self.identity["sweep_hash"]:
+            return "a part of another sweep"
+        try:
+            table = table.cast(self.schema)
+        except (pa.ArrowInvalid, ValueError):
+            return "its columns are not this sweep's"
+        if part_seal(table, str(self.identity["sweep_hash"])) != seal:
+            return "its rows differ from their seal (damaged)"
+        index = table.column("index").to_numpy()
+        if len(index) and (index.min() < 0 or index.max() >= self.plan.n_samples):
+            return "indices outside the sweep"
+        return None
 
     def compact(self) -> int:
         """Assemble every part into ``results.parquet`` (ordered by index); return its number of rows.
@@ -283,10 +345,13 @@ class ResultsDir:
                     chunk = pa.concat_tables([loaded[p] for p in needed])
                     chunk = chunk.take(pa.array(base[group_parts] + group_rows - starts[group_parts]))
                     writer.write_table(chunk.replace_schema_metadata(self.schema.metadata), row_group_size=ROW_GROUP)
+            durable_replace(tmp, self.results_file)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise output_error(self.results_file, exc) from None
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
-        os.replace(tmp, self.results_file)
         return len(rows)
 
 
@@ -300,8 +365,15 @@ def _read_part(path: Path, columns: list[str] | None = None, schema: pa.Schema |
 def write_table(path: Path, table: pa.Table) -> None:
     """Write ``table`` deterministically and atomically (temp + rename)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, tmp, row_group_size=ROW_GROUP, compression="zstd")
-    os.replace(tmp, path)
+    try:
+        pq.write_table(table, tmp, row_group_size=ROW_GROUP, compression="zstd")
+        durable_replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise output_error(path, exc) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def read_provenance(path: Path) -> dict[str, Any] | None:
@@ -319,9 +391,18 @@ def read_results(path: Path) -> tuple[pa.Table, list[str]]:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    from cavlc.outputs.tracefile import atomic_write_bytes
+
+    atomic_write_bytes(path, text.encode())
+
+
+def part_seal(table: pa.Table, sweep_hash_: str) -> dict[str, Any]:
+    """What a part's metadata holds to be trusted on resume: its sweep's hash, its row count and the
+    SHA-256 of its rows (as JSON, NaN written as NaN, so the same values give the same digest whatever
+    Parquet's buffers hold)."""
+    rows = table.replace_schema_metadata(None).to_pylist()
+    digest = hashlib.sha256(json.dumps(rows, sort_keys=True, allow_nan=True, default=str).encode()).hexdigest()
+    return {"sweep_hash": sweep_hash_, "rows": table.num_rows, "sha256": digest}
 
 
 def missing(plan: SweepPlan, done: Iterable[int]) -> list[int]:

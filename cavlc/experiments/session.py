@@ -57,7 +57,11 @@ def sweep_and_report(
         progress=progress_for(label=plan.base.name),
         batch_size=batch_size,
     )
+    for reason in run.dropped:
+        echo(f"resume: not trusted, run again: {reason}")
     info = {"executor": run.executor, "ran": run.ran, "skipped": run.skipped, "wall_time_s": round(run.wall_time_s, 3)}
+    if run.dropped:
+        info["dropped_parts"] = list(run.dropped)
     write_sweep_file(out, plan)
     summary = summarize_sweep(out, plan, figures=figures, run_info=info)
     skipped = f", {run.skipped} already done" if run.skipped else ""

@@ -51,6 +51,17 @@ def publish(tmp: Path, target: Path) -> None:
     _fsync_dir(target.parent)
 
 
+def durable_replace(tmp: Path, target: Path) -> None:
+    """Fsync the finished file ``tmp``, rename it to ``target``, fsync the directory."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, target)
+    _fsync_dir(target.parent)
+
+
 def _fsync_dir(directory: Path) -> None:
     try:
         fd = os.open(directory, os.O_RDONLY)
