@@ -265,3 +265,31 @@ def test_the_sensitivity_caption_says_the_samples() -> None:
     doc = {"n": {"feasibility": {"0%": 160}, "location_share_within_10s": {"near": 160}}, "samples_per_cell": {"a": 10}}
     assert samples_caption(doc).startswith("each number a share of 160 samples (10 per cell)")
     assert samples_caption({}) == ""
+
+
+def test_the_safety_figure_shows_the_ttc_share_and_its_threshold() -> None:
+    from cavlc.experiments.stats import MeasureStats
+
+    def with_ttc(c: CellStats) -> CellStats:
+        i, j = c.cell
+        st = MeasureStats(median=1.0 + i + j, tail=0.5, n=N, past=rate_of(N - 2 * i, N), exposure=Mean(0.3, 0.1, N))
+        return CellStats(**{**c.__dict__, "safety_measures": {"ttc": st}})
+
+    cells = [with_ttc(c) for c in grid_cells()]
+    fig = figures.build_safety(cells, AXES, VALUES, ("0%", "100%"), thresholds={"ttc": 3.0}, name="fig10")
+    try:
+        axs = maps(fig)
+        assert len(axs) == 2  # the two variants' cells are equal: each row's second panel merged into its first
+        assert all(np.allclose(ax.get_yticks(), STDS_MPH) for ax in axs)
+        share, value = axs
+        assert share.collections[0].norm.vmin == 0.0 and share.collections[0].norm.vmax == 1.0
+        assert 3.0 in value.collections[0].norm.boundaries  # the threshold is a bin edge
+        cmap, norm = value.collections[0].cmap, value.collections[0].norm
+        assert cmap(norm(2.9))[0] > cmap(norm(2.9))[2] and cmap(norm(3.0))[2] > cmap(norm(3.0))[0]  # red below
+        title = fig.get_suptitle()
+        assert "samples with TTC < 3 s" in title and "10 samples per cell and variant" in title
+        # the boundary runs where the median crosses 3 s: 1 + i + j < 3 for i + j < 2
+        lines = [c for c in value.collections if type(c).__name__ == "LineCollection"]
+        assert len(lines) == 1 and len(lines[0].get_segments()) == 4
+    finally:
+        close(fig)

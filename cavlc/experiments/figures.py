@@ -326,23 +326,46 @@ def feasibility_figure(
 # --------------------------------------------------------------------------- total time
 
 
-def time_scale(max_time_s: float) -> tuple[Any, Any, list[float]]:
-    """(norm, colour map, bin boundaries) of the mean total time: bins of one second from 6 to 14 s, wider
-    ones beyond, up to ``max_time_s``; blue bins at or below :data:`TIME_LIMIT_S`, red ones above (a mean of
-    exactly 10 s is blue: "over 10 s" is ``> 10``)."""
+def binned_scale(
+    below: Sequence[float], boundary: float, above: Sequence[float], *, bad: str = "above"
+) -> tuple[Any, Any, list[float]]:
+    """(norm, colour map, bin boundaries) of bins ``[*below, boundary, *above]`` on two sides of a threshold
+    at ``boundary``: blue on the good side, red on the bad one (``bad``: ``"above"`` or ``"below"``), light
+    next to the threshold and darker away from it, so a value just past it is told from one just short of it.
+    A bin holds ``[lower, upper)``; values past the last boundary take the last bin's colour."""
     from matplotlib import colormaps
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
-    top = max(max_time_s, TIME_LIMIT_S + 1.0)
-    limit = float(np.nextafter(TIME_LIMIT_S, math.inf))
-    below = [*TIME_LEVELS_BELOW_S, limit]
-    above = [x for x in TIME_LEVELS_ABOVE_S if x < top] + [top]
-    levels = [*below, *above]
-    ramp = colormaps["RdBu_r"]
-    blues = [ramp(x) for x in np.linspace(0.02, 0.42, len(below) - 1)]
-    reds = [ramp(x) for x in np.linspace(0.58, 0.98, len(above))]
-    cmap = ListedColormap([*blues, *reds], name="cavlc_time").with_extremes(over=reds[-1], under=blues[0])
+    levels = [*below, boundary, *above]
+    ramp = colormaps["RdBu_r"]  # 0 dark blue, 0.5 white, 1 dark red
+    low = np.linspace(0.02, 0.42, len(below))  # dark far below, light near the threshold
+    high = np.linspace(0.58, 0.98, len(above))  # light near the threshold, dark far above
+    if bad == "below":
+        low, high = 1.0 - low, 1.0 - high  # red below, blue above
+    colours = [ramp(x) for x in (*low, *high)]
+    cmap = ListedColormap(colours).with_extremes(over=colours[-1], under=colours[0])
     return BoundaryNorm(levels, cmap.N), cmap, levels
+
+
+def time_scale(max_time_s: float) -> tuple[Any, Any, list[float]]:
+    """:func:`binned_scale` of the mean total time: bins of one second from 6 to 14 s, wider ones beyond, up
+    to ``max_time_s``; blue bins at or below :data:`TIME_LIMIT_S`, red ones above (a mean of exactly 10 s
+    is blue: "over 10 s" is ``> 10``)."""
+    top = max(max_time_s, TIME_LIMIT_S + 1.0)
+    above = [x for x in TIME_LEVELS_ABOVE_S if x < top] + [top]
+    return binned_scale(TIME_LEVELS_BELOW_S, float(np.nextafter(TIME_LIMIT_S, math.inf)), above)
+
+
+def threshold_scale(threshold: float, *, bad: str) -> tuple[Any, Any, list[float]]:
+    """:func:`binned_scale` around a surrogate safety measure's threshold ``t``: bins of ``t/6`` up to it,
+    then ``7t/6, 4t/3, 5t/3, 2t, 10t/3``; a value exactly at ``t`` is not past it (SUMO compares
+    strictly)."""
+    t = threshold
+    below = [t * k / 6 for k in range(6)]
+    above = [t * x for x in (7 / 6, 4 / 3, 5 / 3, 2.0, 10 / 3)]
+    if bad == "above":  # past: > t, so t itself is on the good side, below
+        return binned_scale(below, float(np.nextafter(t, math.inf)), above, bad="above")
+    return binned_scale(below, t, above, bad="below")
 
 
 def threshold_segments(over: np.ndarray, xe: Sequence[float], ye: Sequence[float]) -> list[list[tuple[float, float]]]:
@@ -590,6 +613,113 @@ def headline_figure(out: Path, summaries: Sequence[VariantSummary], **kw: Any) -
     return _save(build_headline(summaries, **kw), out, "headline")
 
 
+# --------------------------------------------------------------------------- surrogate safety measures
+
+
+def build_safety(
+    cells: Sequence[CellStats],
+    axes: Sequence[str],
+    values: Sequence[Sequence[float]],
+    variants: Sequence[str],
+    *,
+    measure: str = "ttc",
+    thresholds: Mapping[str, float | None] | None = None,
+    name: str | None = None,
+    summaries: Sequence[VariantSummary] = (),
+) -> Any:
+    """A surrogate safety measure per cell (:data:`cavlc.experiments.stats.SAFETY_MEASURES`; the TTC by
+    default): per variant (columns) the share of samples past its threshold (first row, 0 to 1) and the
+    median of each sample's extreme (second row, red on the threshold's bad side, blue on the other, the
+    threshold drawn between the cells); panels equal to an earlier one of their row merged."""
+    from matplotlib.collections import LineCollection
+
+    from cavlc.experiments.stats import SAFETY_MEASURES
+
+    plt = _pyplot()
+    m = next(x for x in SAFETY_MEASURES if x.name == measure)
+    t = (thresholds or {}).get(measure)
+    bound = f"{m.label} {m.relation} {t:g} {m.unit}" if t is not None else f"{m.label} past its threshold"
+    grid = GridAxes.of(axes, values)
+    n = len(variants)
+    fig, rows = plt.subplots(2, n, figsize=(PANEL_W * n + 1.3, 2 * PANEL_H + 0.9), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
+    xe, ye = cell_edges(grid.x), cell_edges(grid.y)
+    overall = {s.variant: s for s in summaries}
+
+    def past(c: CellStats) -> float | None:
+        st = (c.safety_measures or {}).get(measure)
+        return None if st is None else st.past.rate
+
+    def median(c: CellStats) -> float | None:
+        st = (c.safety_measures or {}).get(measure)
+        return None if st is None else st.median
+
+    share_norm = _norm(0.0, 1.0)
+    levels: list[float] = []
+    if t is not None and t > 0:  # red where a minimum is low, a maximum high
+        value_norm, value_cmap, levels = threshold_scale(t, bad="below" if m.relation == "<" else "above")
+    else:
+        finite = [x for c in cells if (x := median(c)) is not None]
+        value_norm, value_cmap = _norm(0.0, max(finite, default=1.0)), "viridis"
+    what_share = f"samples with {bound}" + (" (of those with a merge)" if m.over_samples_with_value else "")
+    what_value = f"median of each sample's {m.kind} {m.label} [{m.unit}]"
+    ims: list[Any] = [None, None]
+    for row, (value, norm, cmap, fmt, what) in enumerate(
+        ((past, share_norm, "Reds", ".2f", what_share), (median, value_norm, value_cmap, ".2f", what_value))
+    ):
+        datas = [grid.matrix(cells, v, value) for v in range(n)]
+        same = identical_to(datas)
+        for v, variant in enumerate(variants):
+            ax = rows[row][v]
+            if same[v] != v:
+                _flag_duplicate(ax, variant, variants[same[v]], what)
+                continue
+            ims[row] = heatmap_panel(ax, grid, datas[v], norm=norm, cmap=cmap, fmt=fmt)
+            if row == 1 and t is not None:
+                bad = datas[v] < t if m.kind == "min" else datas[v] > t
+                segs = threshold_segments(np.where(np.isnan(datas[v]), np.nan, bad), xe, ye)
+                if segs:
+                    ax.add_collection(LineCollection(segs, colors="black", linewidths=1.8))
+            merged = [variants[j] for j in range(n) if same[j] == v and j != v]
+            head = variant + (f" (= {', '.join(merged)})" if merged else "")
+            st = (overall[variant].safety_measures or {}).get(measure) if variant in overall else None
+            sub = ""
+            if st is not None:
+                sub = _overall(st.past.rate, None) if row == 0 else f"all samples: median {_fmt(st.median)} {m.unit}"
+            ax.set_title(head + (f"\n{sub}" if sub else ""), fontsize=8.5)
+    if ims[0] is not None:
+        fig.colorbar(ims[0], ax=list(rows[0]), shrink=0.8, label="share of samples")
+    if ims[1] is not None:
+        cb = fig.colorbar(ims[1], ax=list(rows[1]), shrink=0.8, label=f"{m.kind} {m.label} [{m.unit}]",
+                          **({"spacing": "uniform", "ticks": levels} if levels else {}))  # fmt: skip
+        if levels:
+            cb.ax.set_yticklabels([f"{round(x, 6):g}" for x in levels], fontsize=7)
+    fig.suptitle(
+        _title(name, f"surrogate safety: {what_share} (top), {what_value} (bottom)")
+        + f"\nblack line: the {t:g} {m.unit} threshold; " * (t is not None)
+        + ("\n" if t is None else "")
+        + _grid_caption(cells, grid),
+        fontsize=10,
+    )
+    return fig
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.2f}"
+
+
+def safety_figure(
+    out: Path,
+    cells: Sequence[CellStats],
+    axes: Sequence[str],
+    values: Sequence[Sequence[float]],
+    variants: Sequence[str],
+    **kw: Any,
+) -> list[Path]:
+    """:func:`build_safety` as ``out/safety.png``/``.svg``."""
+    return _save(build_safety(cells, axes, values, variants, **kw), out, "safety")
+
+
 # --------------------------------------------------------------------------- a sweep's figures
 
 
@@ -604,10 +734,13 @@ def sweep_figures(
     name: str | None = None,
     paper: Mapping[str, Mapping[str, float | None]] | None = None,
     paired: PairedSummary | None = None,
+    thresholds: Mapping[str, float | None] | None = None,
 ) -> list[Path]:
     """Every figure this sweep has data for; grid maps only for a two-axis grid. ``name``: the sweep's, in
     the titles; ``paper``: the paper's numbers this sweep reproduces, by headline (an attribute of
-    :class:`VariantSummary`) and variant; ``paired``: the paired comparisons (stars on the comparison)."""
+    :class:`VariantSummary`) and variant; ``paired``: the paired comparisons (stars on the comparison);
+    ``thresholds``: of the surrogate safety measures, by name (the ``safety`` figure, drawn when the results
+    have the measures)."""
     variants = [s.variant for s in summaries]
     kw: dict[str, Any] = {"name": name, "summaries": summaries, "paper": paper}
     paths = headline_figure(out, summaries, name=name, cells=cells, paper=paper)
@@ -616,6 +749,9 @@ def sweep_figures(
         paths += total_time_figure(out, cells, axes, values, variants, max_time_s, **kw)
         if len(variants) == 2:
             paths += comparison_figure(out, cells, axes, values, variants, paired=paired, **kw)
+        if any("ttc" in (c.safety_measures or {}) for c in cells):
+            paths += safety_figure(out, cells, axes, values, variants, thresholds=thresholds, name=name,
+                                   summaries=summaries)  # fmt: skip
     return paths
 
 

@@ -25,8 +25,10 @@ from cavlc.experiments.results import read_results, sweep_hash
 from cavlc.experiments.stats import (
     ALPHA,
     PAIRED_OUTCOMES,
+    SAFETY_MEASURES,
     TIME_LIMIT_S,
     CellStats,
+    MeasureStats,
     PairComparison,
     PairedDifference,
     PairedSummary,
@@ -35,6 +37,7 @@ from cavlc.experiments.stats import (
     cell_stats,
     columns_of,
     paired_comparisons,
+    thresholds_of,
     variant_summaries,
 )
 from cavlc.scenario.units import MPS_PER_MPH
@@ -117,6 +120,7 @@ def summarize_sweep(
         paths = sweep_figures(
             out, cells, variants, axes, values, max_time,
             name=plan.base.name, paper=paper_of_sweep(plan.base.name), paired=paired,
+            thresholds=thresholds_of(plan.base),
         )  # fmt: skip
     summary = SweepSummary(
         plan, cells, variants, errors, collisions, paths, violating, table.num_rows, requested, paired=paired
@@ -136,6 +140,7 @@ def summarize_sweep(
         "variants": {v.variant: v.as_dict() for v in variants},
         "report": requested,
         "paired": paired_doc(paired),
+        "safety_measures": safety_doc(plan.base) if any(v.safety_measures for v in variants) else None,
         "run": run_info or {},
     }
     from cavlc.provenance import provenance, with_markdown_line  # what made them (docs/experiments.md)
@@ -287,6 +292,65 @@ def paired_doc(paired: PairedSummary) -> dict[str, Any]:
     return doc
 
 
+def safety_doc(scenario: Scenario) -> dict[str, Any]:
+    """``summary.json``'s ``safety_measures``: the thresholds and what the per-variant (``variants``) and
+    per-cell (``cells.json``) aggregates under ``safety_measures`` are."""
+    thresholds = thresholds_of(scenario)
+    return {
+        "thresholds": {
+            m.name: {"value": thresholds[m.name], "unit": m.unit, "past": m.relation} for m in SAFETY_MEASURES
+        },
+        "columns": {m.name: [m.extreme_column, m.exposure_column] for m in SAFETY_MEASURES},
+        "definitions": {
+            "median, tail, n": "median and bad tail (5th percentile of a minimum: TTC, THW, PET; 95th of a "
+            "maximum: DRAC; numpy's linear interpolation) of each sample's extreme, over the n samples "
+            "that have one (no TTC: no pair ever closed in; no PET: no merge)",
+            "past": "share of samples past the threshold (some time with TTC or THW below it, DRAC above it; "
+            "for PET some lane change below it, over the samples with a merge only), with its Wilson 95% "
+            "interval; error rows left out",
+            "exposure": "mean, sample std and n of the time past the threshold per sample [s] (ttc_below_s, "
+            "thw_below_s, drac_above_s); for PET the lane changes below it per sample with a merge (pet_below)",
+        },
+    }
+
+
+def _num(x: float | None, fmt: str = ".2f") -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
+def _safety_lines(summary: SweepSummary) -> list[str]:
+    """The surrogate safety measures per variant (none for results that predate them)."""
+    if not any(v.safety_measures for v in summary.variants):
+        return []
+    thresholds = thresholds_of(summary.plan.base)
+    lines = [
+        "Surrogate safety measures (SUMO's SSM definitions, `docs/model.md` 8), per variant over its samples "
+        "without error: the share of samples past the threshold, with its Wilson 95% interval (PET: of the "
+        "samples with a merge); the mean time past it per sample (PET: lane changes below it); and of each "
+        "sample's extreme (its least TTC, THW, PET, its largest DRAC) the median and the bad tail, the 5th "
+        "percentile of a minimum and the 95th of a maximum, over the samples that have one (no TTC: never "
+        "closing in; no PET: no merge). Per cell in `cells.json`.",
+        "",
+        "| variant | measure | past the threshold | samples past it | mean time past it [s] "
+        "| extreme: median / tail | samples with a value |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in summary.variants:
+        for m in SAFETY_MEASURES:
+            st: MeasureStats | None = (v.safety_measures or {}).get(m.name)
+            if st is None:
+                continue
+            t = thresholds.get(m.name)
+            bound = f"{m.label} {m.relation} {_num(t, 'g')} {m.unit}"
+            e = st.exposure
+            exposure = "n/a" if e.mean is None else f"{e.mean:.2f} ± {e.std or 0:.2f}"
+            if m.name == "pet":
+                exposure = "n/a" if e.mean is None else f"{e.mean:.2f} lane changes"
+            extreme = f"{_num(st.median)} / {_num(st.tail)} {m.unit} ({m.kind}, p{m.tail_percentile:g})"
+            lines.append(f"| {v.variant} | {m.label} | {bound} | {_pct(st.past)} | {exposure} | {extreme} | {st.n} |")
+    return [*lines, ""]
+
+
 def _p(p: float) -> str:
     return f"{p:.3g}"
 
@@ -346,6 +410,7 @@ def sweep_report(summary: SweepSummary, *, heading: str = "#", prefix: str = "")
         "",
         *_requested_table(summary),
         *_paired_lines(summary),
+        *_safety_lines(summary),
     ]
     for p in summary.figures:
         if p.suffix == ".png":

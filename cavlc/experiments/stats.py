@@ -17,6 +17,11 @@ so that a cell of failures is slow, not missing; a cell is *over 10 s* when
 that mean exceeds 10 s. Both the share of such cells and the share of
 samples over 10 s or failed are reported (``docs/experiments.md``).
 
+Surrogate safety measures (``docs/model.md`` 8; :data:`SAFETY_MEASURES`), per cell and per variant
+(:func:`measure_stats`): the median and the bad tail of each sample's extreme (5th percentile of its least
+TTC, THW, PET; 95th of its largest DRAC), the share of samples past the threshold with its Wilson interval
+(PET: of the samples with a merge) and the mean time past it; absent from results that predate them.
+
 Paired comparisons: the variants of a cell meet the same initial states for
 each sample index (:mod:`cavlc.experiments.plan`), so two variants are compared
 pair by pair (:func:`paired_comparisons`): the exact McNemar test on the
@@ -136,6 +141,103 @@ MEAN_COLUMNS = (
 )
 
 
+# --------------------------------------------------------------------------- surrogate safety measures
+
+
+@dataclass(frozen=True)
+class SafetyMeasure:
+    """One surrogate safety measure of ``results.parquet`` (``docs/model.md`` 8): the column of each
+    sample's extreme (its least value, ``kind="min"``, or its largest, ``"max"``), the column of its
+    exposure past the threshold (a time [s]; for PET the lane changes), the field of
+    ``scenario.safety_measures`` holding the threshold, and whether the share past it is over the
+    samples that have a value (PET: those with a merge) rather than over every sample (a sample without
+    a TTC never closed in: it is not below any threshold)."""
+
+    name: str
+    label: str
+    extreme_column: str
+    kind: str  # "min" | "max"
+    exposure_column: str
+    threshold_field: str
+    unit: str
+    relation: str  # "<" | ">": past the threshold
+    over_samples_with_value: bool = False
+
+    @property
+    def tail_percentile(self) -> float:
+        """5th percentile of a minimum, 95th of a maximum: the bad tail."""
+        return 5.0 if self.kind == "min" else 95.0
+
+
+SAFETY_MEASURES: tuple[SafetyMeasure, ...] = (
+    SafetyMeasure("ttc", "TTC", "min_ttc_s", "min", "ttc_below_s", "ttc_s", "s", "<"),
+    SafetyMeasure("thw", "THW", "min_thw_s", "min", "thw_below_s", "thw_s", "s", "<"),
+    SafetyMeasure("drac", "DRAC", "max_drac_mps2", "max", "drac_above_s", "drac_mps2", "m/s^2", ">"),
+    SafetyMeasure("pet", "PET", "min_pet_s", "min", "pet_below", "pet_s", "s", "<", over_samples_with_value=True),
+)
+
+
+@dataclass(frozen=True)
+class MeasureStats:
+    """A surrogate safety measure over a group of samples (error rows left out):
+
+    - ``median``, ``tail``: the median and the bad tail (5th percentile of a minimum, 95th of a maximum;
+      numpy's linear interpolation) of each sample's extreme, over the ``n`` samples that have one;
+    - ``past``: the share of samples past the threshold, with its Wilson interval: some time past it
+      (``exposure > 0``); for PET some lane change below it, over the samples with a merge only;
+    - ``exposure``: mean, std and n of the time past the threshold per sample [s] (PET: of the lane
+      changes below it per sample with a merge)."""
+
+    median: float | None
+    tail: float | None
+    n: int
+    past: Rate
+    exposure: Mean
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _finite(x: Any) -> float | None:
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def measure_stats(m: SafetyMeasure, cols: Columns, rows: Sequence[int]) -> MeasureStats | None:
+    """``m`` over the rows ``rows`` (error rows among them left out); ``None`` when the results have
+    neither of its columns (results written before the measures existed)."""
+    if m.extreme_column not in cols and m.exposure_column not in cols:
+        return None
+    ok = [i for i in rows if cols["error"][i] is None]
+    extreme, exposure = column(cols, m.extreme_column), column(cols, m.exposure_column)
+    xs = [v for i in ok if (v := _finite(extreme[i])) is not None]
+    median: float | None = None
+    tail: float | None = None
+    if xs:
+        median, tail = (float(q) for q in np.percentile(xs, [50.0, m.tail_percentile]))
+    counted = [i for i in ok if not m.over_samples_with_value or _finite(extreme[i]) is not None]
+    amounts = [None if exposure[i] is None else float(exposure[i]) for i in counted]
+    return MeasureStats(
+        median=median,
+        tail=tail,
+        n=len(xs),
+        past=rate([None if a is None else a > 0 for a in amounts]),
+        exposure=mean(amounts),
+    )
+
+
+def safety_measures_of(cols: Columns, rows: Sequence[int]) -> dict[str, MeasureStats] | None:
+    """Every measure of :data:`SAFETY_MEASURES` the results have, over ``rows``; ``None``: none."""
+    out = {m.name: st for m in SAFETY_MEASURES if (st := measure_stats(m, cols, rows)) is not None}
+    return out or None
+
+
+def thresholds_of(scenario: Any) -> dict[str, float | None]:
+    """The thresholds of ``scenario.safety_measures`` by measure name (``None`` where the scenario has
+    none: a version before the measures)."""
+    sm = getattr(scenario, "safety_measures", None)
+    return {m.name: getattr(sm, m.threshold_field, None) for m in SAFETY_MEASURES}
+
+
 @dataclass(frozen=True)
 class CellStats:
     """One (grid cell, variant)."""
@@ -152,6 +254,7 @@ class CellStats:
     censored_mean_time_s: float | None  # failed samples count as max_time [s]
     safety_violations: int
     solver_failures: int
+    safety_measures: dict[str, MeasureStats] | None = None  # by measure name; None: results without them
 
     @property
     def over_limit(self) -> bool:
@@ -171,6 +274,9 @@ class CellStats:
             "over_10s": self.over_limit,
             "safety_violations": self.safety_violations,
             "solver_failures": self.solver_failures,
+            "safety_measures": (
+                None if self.safety_measures is None else {k: m.as_dict() for k, m in self.safety_measures.items()}
+            ),
         }
 
 
@@ -212,6 +318,7 @@ def cell_stats(cols: Columns, axes: Sequence[str], max_time_s: float) -> list[Ce
                 censored_mean_time_s=(math.fsum(times) / len(times)) if times else None,
                 safety_violations=sum(int(x or 0) for x in pick("safety_violations")),
                 solver_failures=sum(int(x or 0) for x in pick("solver_failures")),
+                safety_measures=safety_measures_of(cols, rows),
             )
         )
     return out
@@ -238,6 +345,7 @@ class VariantSummary:
     accel_mps2: Spread = Spread(None, None, 0)  # of each sample's largest CHDV |acceleration|
     comfort_limited: int = 0  # CHDV-steps whose driver's comfort limited the advice
     safety_brakes: int = 0  # CHDV-steps whose driver's safety layer braked
+    safety_measures: dict[str, MeasureStats] | None = None  # surrogate safety measures; None: not in results
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -272,6 +380,7 @@ def variant_summaries(cols: Columns, cells: Sequence[CellStats], variants: Seque
                 accel_mps2=spread([column(cols, "max_abs_accel_mps2")[i] for i in ok]),
                 comfort_limited=sum(int(column(cols, "comfort_limited")[i] or 0) for i in ok),
                 safety_brakes=sum(int(column(cols, "safety_brakes")[i] or 0) for i in ok),
+                safety_measures=safety_measures_of(cols, rows),
             )
         )
     return out
