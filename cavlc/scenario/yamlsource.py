@@ -107,7 +107,7 @@ def display_path(path: Path_) -> str:
 
 #: What YAML 1.1 does not allow in a stream (PyYAML's reader refuses it): control characters but tab,
 #: newline and carriage return, lone surrogates, and U+FFFE/U+FFFF.
-_NON_PRINTABLE = re.compile("[^\x09\x0A\x0D\x20-\x7E\x85\xA0-\uD7FF\uE000-\uFFFD\U00010000-\U0010FFFF]")
+_NON_PRINTABLE = re.compile("[^\x09\x0a\x0d\x20-\x7e\x85\xa0-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
 #: A value as the semantic checks show it: a number, perhaps with its SI unit.
 _NUMERIC = re.compile(r"^[-+]?(?:[0-9.]|inf|nan)")
