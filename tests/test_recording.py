@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import signal
@@ -23,23 +24,39 @@ from cavlc.core.loop import run_scenario
 from cavlc.core.qp import Attempts, NativePiqp, QPGroup, QPStatus
 from cavlc.core.records import RunResult, StepRecord
 from cavlc.outputs.recording import (
+    CHAR_PX,
+    KEY_EVENTS,
+    LABEL_PAD_PX,
+    LABEL_PX,
+    LEGEND,
+    MARGIN_SERIES,
     NO_VALUE,
     PLOTS,
     RELATIVE,
     RUN_DOCUMENT,
+    SAFETY_SERIES,
     SERIES,
     SERIES_GROUPS,
+    STEP_EVENTS,
+    TCAV_COLOUR,
     TIMING_SERIES,
     WORLD,
+    ZERO,
     Recorder,
     RecordingError,
     event_text,
+    is_key_event,
+    legend_entries,
+    road_layout,
+    threshold_entity,
+    vehicle_colours,
 )
 from cavlc.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 BILANE = ROOT / "scenarios" / "bilane.yaml"
 SINGLE = ROOT / "scenarios" / "single.yaml"
+FOUR_LANE = ROOT / "scenarios" / "four_lane.yaml"
 
 rrd = pytest.importorskip("rerun.chunk")
 
@@ -94,6 +111,23 @@ def temporal(path: Path, entity: str) -> dict[str, list[Any]]:
             rows.setdefault(name, []).extend(values)
     order = np.argsort(rows["step"], kind="stable")
     return {name: [values[i] for i in order] for name, values in rows.items()}
+
+
+def event_log(path: Path) -> dict[str, list[Any]]:
+    """Both event logs, the key events' and the per-step ones, in the order of the run (by step; at a
+    step, the loop gives the key events of a lane change's start after its waiting and solver events,
+    and a completion before the next lane change's events: see ``in_log_order``)."""
+    key, rest = (temporal(path, e) if e in entities(path) else {} for e in (KEY_EVENTS, STEP_EVENTS))
+    return {name: key.get(name, []) + rest.get(name, []) for name in ("step", "TextLog:text", "TextLog:level")}
+
+
+def in_log_order(events: Sequence[Any]) -> list[Any]:
+    """The events as ``event_log`` reads them back: the key events, then the others."""
+    return [e for e in events if is_key_event(e)] + [e for e in events if not is_key_event(e)]
+
+
+def entities(path: Path) -> set[str]:
+    return set(rrd.RrdReader(path).store().schema().entity_paths())
 
 
 def series(path: Path, kind: str, vehicle: str) -> dict[str, list[Any]]:
@@ -287,16 +321,46 @@ def test_timings_record_the_solve_times_of_the_step_records(tmp_path: Path) -> N
 
 def test_events_are_a_text_log_with_levels(bilane: tuple[Scenario, RunResult, Path]) -> None:
     _, result, path = bilane
-    log = temporal(path, "/events")
+    log = event_log(path)
     assert len(log["step"]) == len(result.events) > 0
-    assert [t[0] for t in log["TextLog:text"]] == [event_text(e) for e in result.events]
-    assert [level[0] for level in log["TextLog:level"]] == [e.level.upper() for e in result.events]
+    assert [t[0] for t in log["TextLog:text"]] == [event_text(e) for e in in_log_order(result.events)]
+    assert [level[0] for level in log["TextLog:level"]] == [e.level.upper() for e in in_log_order(result.events)]
+
+
+def test_the_key_events_have_a_log_of_their_own(bilane: tuple[Scenario, RunResult, Path]) -> None:
+    """Feasible, started, completed (aborted, failed) in KEY_EVENTS, in order; waiting, solver and
+    fallback events per step apart, in STEP_EVENTS."""
+    _, result, path = bilane
+    key = [t[0] for t in temporal(path, KEY_EVENTS)["TextLog:text"]]
+    want = [e for e in result.events if e.kind in ("feasible", "lane_change_started", "completed", "aborted")]
+    assert key == [event_text(e) for e in want]
+    assert [t.split(":")[0] for t in key] == ["feasible", "lane_change_started", "completed"] * 2
+    rest = [t[0] for t in temporal(path, STEP_EVENTS)["TextLog:text"]]
+    assert rest == [event_text(e) for e in result.events if e not in want]
+    assert rest and not any(t.startswith(("feasible", "lane_change_started", "completed")) for t in rest)
+    views = blueprint_views(path)
+    assert views[KEY_EVENTS] == "TextLog" and views[STEP_EVENTS] == "TextLog"
+
+
+def test_a_failed_lane_change_is_a_key_event(tmp_path: Path) -> None:
+    """A lane change that is never feasible fails with an error-level infeasible_start: a key event."""
+    from dataclasses import replace
+
+    scenario = load_scenario(SINGLE)
+    scenario = replace(scenario, timing=replace(scenario.timing, max_wait_s=0.0))
+    path = tmp_path / "failed.rrd"
+    result = record(scenario, path)
+    failed = [e for e in result.events if e.kind == "infeasible_start" and e.level == "error"]
+    if not failed:
+        pytest.skip("this sample starts at once: nothing fails")
+    key = [t[0] for t in temporal(path, KEY_EVENTS)["TextLog:text"]]
+    assert event_text(failed[0]) in key
 
 
 def test_a_lane_change_sequence_records_every_manoeuvre(bilane: tuple[Scenario, RunResult, Path]) -> None:
     scenario, result, path = bilane
     assert [o.status for o in result.outcomes] == ["completed", "completed"]
-    texts = [t[0] for t in temporal(path, "/events")["TextLog:text"]]
+    texts = [t[0] for t in temporal(path, KEY_EVENTS)["TextLog:text"]]
     for j in (0, 1):
         assert sum(t.startswith("lane_change_started") and f"[lane change {j}]" in t for t in texts) == 1
         assert sum(t.startswith("completed") and f"[lane change {j}]" in t for t in texts) == 1
@@ -345,10 +409,12 @@ def test_solver_failures_and_fallbacks_are_recorded_with_their_levels(tmp_path: 
     result = run_scenario(scenario, double, solver=double)
     recorder.finish(result)
     verify(path)
-    log = temporal(path, "/events")
+    log = event_log(path)
     kinds = [e.kind for e in result.events]
     assert "solver_failure" in kinds and "fallback" in kinds
-    assert [t[0] for t in log["TextLog:text"]] == [event_text(e) for e in result.events]
+    assert [t[0] for t in log["TextLog:text"]] == [event_text(e) for e in in_log_order(result.events)]
+    steps_log = [t[0] for t in temporal(path, STEP_EVENTS)["TextLog:text"]]
+    assert any(t.startswith("solver_failure") for t in steps_log) and any(t.startswith("fallback") for t in steps_log)
     levels = {level[0] for level in log["TextLog:level"]}
     assert {"INFO", "WARN"} <= levels
     assert set(log["step"]) == {e.step for e in result.events}
@@ -365,7 +431,10 @@ def test_static_documents_and_entities(bilane: tuple[Scenario, RunResult, Path])
     entities = set(reader.store().schema().entity_paths())
     for e in (
         RUN_DOCUMENT,  # the scenario and the versions
-        "/events",
+        KEY_EVENTS,
+        STEP_EVENTS,
+        LEGEND,
+        ZERO,
         f"{WORLD}/markings",
         f"{WORLD}/vehicles",
         f"{WORLD}/buffer_circles",
@@ -392,10 +461,22 @@ def test_the_blueprint_shows_the_road_every_series_the_events_and_the_document(
     _, _, path = bilane
     views = blueprint_views(path)
     assert views.pop(RELATIVE) == "2D"  # the road, in the TCAV's frame
-    assert views.pop("/events") == "TextLog"
+    assert views.pop(LEGEND) == "2D"  # the vehicles' colours
+    assert views.pop(KEY_EVENTS) == "TextLog"
+    assert views.pop(STEP_EVENTS) == "TextLog"
     assert views.pop(RUN_DOCUMENT) == "TextDocument"
     assert views == {f"{PLOTS}/{kind}": "TimeSeries" for kind in SERIES if kind not in TIMING_SERIES}
     parts = blueprint_parts(path)
+    view_of = {c["ViewBlueprint:space_origin"][0]: e for e, c in parts.items() if "ViewBlueprint:space_origin" in c}
+    for kind in views:
+        # no plot has a legend of its own (the legend view has them all); the margins draw the zero line
+        assert parts[f"{view_of[kind]}/PlotLegend"]["PlotLegend:visible"] == [False]
+        query = parts[f"{view_of[kind]}/ViewContents"]["ViewContents:query"]
+        assert (ZERO in query) == (kind.removeprefix(f"{PLOTS}/") in MARGIN_SERIES)
+    # the road view is framed on its road, the lanes' labels and the metre scale
+    bounds = parts[f"{view_of[RELATIVE]}/VisualBounds2D"]["VisualBounds2D:range"][0]
+    lanes, w = load_scenario(BILANE).road.lanes, load_scenario(BILANE).road.lane_width_m
+    assert bounds["y_range"][0] < -(lanes - 0.5) * w - 1.0 and bounds["y_range"][1] > 0.5 * w + 3.0
     assert parts["/time_panel"]["TimePanelBlueprint:timeline"] == ["sim_time"]
     # the plots in tabs, one grid of plots per group of SERIES_GROUPS
     import rerun.blueprint as rrb
@@ -414,8 +495,195 @@ def test_the_blueprint_shows_the_road_every_series_the_events_and_the_document(
     assert grids == {
         tuple(path_of[f"{PLOTS}/{k}"] for k in kinds if k not in TIMING_SERIES) for _, kinds in SERIES_GROUPS
     }
-    tabs = [e for e, k in kind_of.items() if k == rrb.components.ContainerKind.Tabs.value]
-    assert len(tabs) == 1 and len(parts[tabs[0]]["ContainerBlueprint:contents"]) == len(SERIES_GROUPS)
+    tabs = {
+        tuple(parts[e]["ContainerBlueprint:contents"])
+        for e, k in kind_of.items()
+        if k == rrb.components.ContainerKind.Tabs.value
+    }
+    grid_of = {
+        tuple(parts[e]["ContainerBlueprint:contents"]): e.removeprefix("/")
+        for e, k in kind_of.items()
+        if k == rrb.components.ContainerKind.Grid.value
+    }
+    plot_tabs = tuple(
+        grid_of[tuple(path_of[f"{PLOTS}/{k}"] for k in kinds if k not in TIMING_SERIES)] for _, kinds in SERIES_GROUPS
+    )
+    # the plots' tabs, a grid a group; beside them the per-step events and the document in tabs
+    assert tabs == {plot_tabs, (path_of[STEP_EVENTS], path_of[RUN_DOCUMENT])}
+
+
+@pytest.fixture(scope="module")
+def four_lane(tmp_path_factory: pytest.TempPathFactory) -> tuple[Scenario, RunResult, Path, Recorder]:
+    """The shipped four-lane scenario (three lane changes, 12 CHDVs), recorded; with its recorder."""
+    scenario = load_scenario(FOUR_LANE)
+    path = tmp_path_factory.mktemp("rec") / "four_lane.rrd"
+    recorder = Recorder(scenario, path)
+    result = run_scenario(scenario, recorder)
+    recorder.finish(result)
+    verify(path)
+    return scenario, result, path, recorder
+
+
+def rgb(packed: int) -> tuple[int, int, int]:
+    """A colour as Rerun stores it (0xRRGGBBAA), without its alpha."""
+    return ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)
+
+
+def test_every_vehicle_has_one_colour_of_its_own_in_every_view(
+    four_lane: tuple[Scenario, RunResult, Path, Recorder],
+) -> None:
+    """Box, label, prediction (strip and dots), the legend and every plot: one colour per vehicle,
+    a different one for each (the four of a lane change as much as CHDVs of different lane changes)."""
+    scenario, _, path, _ = four_lane
+    want = vehicle_colours(scenario)
+    ids = [scenario.cav.id] + [c.id for lc in scenario.lane_changes for c in lc.chdvs]
+    assert set(want) == set(ids) and len(set(want.values())) == len(ids) == 13
+    assert want[scenario.cav.id] == TCAV_COLOUR
+    rel = temporal(path, f"{RELATIVE}/vehicles")
+    seen: dict[str, set[tuple[int, int, int]]] = {}
+    for labels, boxes, dots in zip(rel["Boxes2D:labels"], rel["Boxes2D:colors"], rel["Points2D:colors"], strict=True):
+        assert boxes == dots  # each label in its box's colour
+        for vid, c in zip(labels, boxes, strict=True):
+            seen.setdefault(vid, set()).add(rgb(c))
+    assert seen == {v: {want[v]} for v in ids}
+    # predictions: each strip starts at its CHDV's position; its dots follow it, in its colour
+    world = temporal(path, f"{WORLD}/vehicles")
+    pred = temporal(path, f"{WORLD}/chdv_predictions")
+    checked = 0
+    for k, (strips, colours, dots) in enumerate(
+        zip(pred["LineStrips2D:strips"], pred["LineStrips2D:colors"], pred["Points2D:colors"], strict=True)
+    ):
+        at = {
+            tuple(np.round(c, 3)): v
+            for v, c in zip(world["Boxes2D:labels"][k], world["Boxes2D:centers"][k], strict=True)
+        }
+        owners = [at[tuple(np.round(strip[0], 3))] for strip in strips]
+        assert [rgb(c) for c in colours] == [want[v] for v in owners]
+        assert [rgb(c) for c in dots] == [want[v] for v, strip in zip(owners, strips, strict=True) for _ in strip[1:]]
+        checked += len(strips)
+    assert checked > 0
+    # every plot: its series' colours by their names
+    for kind in SERIES:
+        if kind in TIMING_SERIES:
+            continue
+        rows = temporal(path, f"{PLOTS}/{kind}")
+        names, colours = rows["SeriesLines:names"][0], rows["SeriesLines:colors"][0]
+        assert {n.split(" (")[0]: rgb(c) for n, c in zip(names, colours, strict=True)} == {
+            v: want[v] for v in ids if v != scenario.cav.id or SERIES[kind][1]
+        }
+    # the legend: every vehicle in its colour
+    legend = [c for c in rrd.RrdReader(path).stream().filter(content=LEGEND, is_static=True).to_chunks()]
+    recorded = legend[0].to_record_batch().to_pydict()
+    entries = legend_entries(scenario)
+    assert recorded["Points2D:labels"][0] == [t for _, _, t, _ in entries]
+    assert [rgb(c) for c in recorded["Points2D:colors"][0]] == [c for _, _, _, c in entries]
+    assert {c for _, _, _, c in entries} >= set(want.values())
+
+
+def test_the_margins_have_a_zero_line(bilane: tuple[Scenario, RunResult, Path]) -> None:
+    """0 is each margin's constraint boundary: an entity of zeros at every step, drawn in every
+    margin plot (the blueprint test checks the views' contents)."""
+    _, result, path = bilane
+    zero = temporal(path, ZERO)
+    assert zero["step"] == temporal(path, f"{PLOTS}/gap_margin")["step"]
+    assert all(v == [0.0] for v in zero["Scalars:scalars"]) and len(zero["step"]) == result.steps + 1
+
+
+def test_the_safety_measures_are_plotted_with_their_thresholds(
+    four_lane: tuple[Scenario, RunResult, Path, Recorder],
+) -> None:
+    """The safety tab: each vehicle's THW, TTC and DRAC as the trace has them (none where the trace
+    has NaN), and each measure's threshold (``scenario.safety_measures``) a line of its own."""
+    scenario, result, path, _ = four_lane
+    cols = result.trace_columns()
+    views = blueprint_views(path)
+    checked = 0
+    for kind in SAFETY_SERIES:
+        assert views[f"{PLOTS}/{kind}"] == "TimeSeries"
+        for vehicle in ("TCAV", "lc0.FHDV1", "lc2.PHDV1"):
+            got = series(path, kind, vehicle)
+            m = (cols["vehicle"] == vehicle) & np.isfinite(np.asarray(cols[kind], dtype=float))
+            # the recording draws the CHDVs of the lane change under way, and the run's final state
+            drawn = set(temporal(path, f"{WORLD}/vehicles")["step"])
+            want = {int(st): float(v) for st, v in zip(cols["step"][m], cols[kind][m], strict=True) if st in drawn}
+            live = {st: want[st] for st in got["step"]}
+            assert set(got["step"]) <= set(want)
+            np.testing.assert_allclose([v[0] for v in got["Scalars:scalars"]], list(live.values()), rtol=1e-12)
+            checked += len(got["step"])
+        line = temporal(path, threshold_entity(kind))
+        assert all(v == [getattr(scenario.safety_measures, kind)] for v in line["Scalars:scalars"])
+    assert checked > 50
+
+
+def label_boxes(layout: Any, points: Sequence[Sequence[float]], texts: Sequence[str]) -> np.ndarray:
+    """The rectangles ``[x0, y0, x1, y1]`` (view coordinates [m]) the viewer draws labels in, at the
+    road view's nominal scale: centred under their point, from 1 px below it, ``LABEL_PX`` high."""
+    s = layout.px_per_m
+    out = []
+    for (x, y), t in zip(points, texts, strict=True):
+        half = (CHAR_PX * len(t) + LABEL_PAD_PX) / 2.0 / s
+        out.append([x - half, y + 1.0 / s, x + half, y + LABEL_PX / s])
+    return np.array(out).reshape(-1, 4)
+
+
+def overlaps(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])
+
+
+def on_path(path_points: np.ndarray, width: float) -> np.ndarray:
+    """The TCAV's path as rectangles ``[x0, y0, x1, y1]`` around its points, every 0.25 m along it."""
+    dense = [path_points[:1]]
+    for p, q in itertools.pairwise(path_points):
+        n = max(int(np.hypot(*(q - p)) / 0.25), 1)
+        dense.append(p + (q - p) * np.linspace(0.0, 1.0, n + 1)[1:, None])
+    pts = np.concatenate(dense)
+    return np.column_stack([pts - width, pts + width])
+
+
+@pytest.mark.parametrize("which", ["bilane", "four_lane"])
+def test_labels_cover_neither_the_tcav_its_path_nor_each_other(
+    which: str, tmp_path: Path, four_lane: tuple[Scenario, RunResult, Path, Recorder]
+) -> None:
+    """At every step, in the road view at its nominal scale: the vehicles' labels, the lanes' and the
+    metre scale's overlap no box, no point of the TCAV's planned path (its dots' width), and no
+    other label."""
+    if which == "four_lane":
+        scenario, _, path, recorder = four_lane
+    else:
+        scenario = load_scenario(BILANE)
+        path = tmp_path / "bilane.rrd"
+        recorder = Recorder(scenario, path)
+        recorder.finish(run_scenario(scenario, recorder))
+    layout = road_layout(recorder.bounds(recorder.recorded()))
+    rel = temporal(path, f"{RELATIVE}/vehicles")
+    frame = temporal(path, RELATIVE)
+    plan = temporal(path, f"{WORLD}/tcav_plan")
+    assert rel["step"] == frame["step"] == plan["step"]
+    checked_path = 0
+    for k in range(len(rel["step"])):
+        texts = rel["Points2D:labels"][k]
+        assert "TCAV" in texts and all(len(t) <= 5 for t in texts)  # short: the role, or the TCAV's id
+        labels = label_boxes(layout, rel["Points2D:positions"][k], texts)
+        # the lanes' and the scale's labels are in the same view, through the same frame
+        fixed = label_boxes(layout, frame["Points2D:positions"][k], frame["Points2D:labels"][k])
+        every = np.concatenate([labels, fixed])
+        for i, j in itertools.combinations(range(len(every)), 2):
+            assert not overlaps(every[i], every[j]), (rel["step"][k], i, j)
+        boxes = np.array(
+            [
+                [x - hx, y - hy, x + hx, y + hy]
+                for (x, y), (hx, hy) in zip(rel["Boxes2D:centers"][k], rel["Boxes2D:half_sizes"][k], strict=True)
+            ]
+        )
+        for label in every:
+            assert not any(overlaps(label, box) for box in boxes), rel["step"][k]
+        for strip in plan["LineStrips2D:strips"][k]:
+            tx = frame["Transform3D:translation"][k][0][0]
+            points = np.array(strip) - [tx, 0.0]
+            for r in on_path(points, 0.3):
+                assert not any(overlaps(label, r) for label in labels), (rel["step"][k], points)
+            checked_path += 1
+    assert checked_path > 10
 
 
 def test_two_runs_give_equal_recordings_with_their_own_ids(tmp_path: Path) -> None:

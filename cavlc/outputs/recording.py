@@ -27,6 +27,7 @@ target name.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import operator
 import os
@@ -37,7 +38,7 @@ import sys
 import tempfile
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -63,29 +64,56 @@ APPLICATION_ID = "cavlc"
 WORLD = "/road/world"
 RELATIVE = "/road/relative"
 PLOTS = "/plots"
+#: The margins' zero line (their constraint's boundary), drawn in every margin plot.
+ZERO = f"{PLOTS}/zero"
+#: The vehicles' colours, one entry per vehicle: the legend of every view.
+LEGEND = "/legend"
 EVENTS = "/events"
+#: The lane changes' key events (``KEY_EVENT_KINDS``) and the rest, per step (waiting, solver, fallbacks).
+KEY_EVENTS = f"{EVENTS}/lane_changes"
+STEP_EVENTS = f"{EVENTS}/steps"
 DOCS = "/docs"
 #: The document of the run: the scenario as loaded, then the provenance (versions, commit, command).
 RUN_DOCUMENT = f"{DOCS}/run"
 #: The recording property (``RecordingStream.send_property``) holding the provenance, one component a field.
 PROVENANCE_PROPERTY = "provenance"
 
-# Colours (RGB) of the road view: the paper's Figure 2 (active green, less active grey), the TCAV orange.
+#: Events that tell a lane change's story (``KEY_EVENTS``); a failure is also one (``is_key_event``).
+KEY_EVENT_KINDS = frozenset({"feasible", "lane_change_started", "completed", "aborted"})
+
+# Colours (RGB). The TCAV orange, as in the paper's Figure 2; every CHDV a colour of its own
+# (``vehicle_colours``), the same in the road view (box, label, prediction), the legend and every plot.
 TCAV_COLOUR = (255, 140, 0)
-ACTIVE_COLOUR = (46, 204, 64)
+#: The CHDVs' colours in the scenario's order (lane change by lane change, rear to front): the four
+#: of a lane change, on the road together, far apart; bright enough on the viewer's dark background.
+CHDV_PALETTE: tuple[tuple[int, int, int], ...] = (
+    (70, 150, 255),  # blue
+    (60, 205, 95),  # green
+    (240, 70, 70),  # red
+    (185, 125, 250),  # purple
+    (240, 215, 50),  # yellow
+    (40, 205, 215),  # cyan
+    (250, 130, 205),  # pink
+    (165, 220, 80),  # lime
+    (210, 155, 105),  # tan
+    (20, 160, 140),  # teal
+    (215, 55, 155),  # magenta
+    (160, 205, 255),  # sky
+    (255, 180, 150),  # salmon
+    (120, 125, 235),  # indigo
+    (195, 195, 70),  # olive
+    (140, 235, 190),  # mint
+)
+#: The buffer circle of a less active (inactive) CHDV: grey, as in the paper's Figure 2.
 INACTIVE_COLOUR = (150, 150, 150)
 MARKING_COLOUR = (235, 235, 235)
 CENTRE_COLOUR = (110, 110, 110)
-HORIZON_COLOUR = (255, 255, 255)
+#: The metre grid of the road view, and its labels.
+GRID_COLOUR = (75, 75, 75)
+SCALE_COLOUR = (170, 170, 170)
+#: The margins' zero line.
+ZERO_COLOUR = (230, 230, 230)
 PREDICTION_ALPHA = 150
-#: Colours of the plots, one per role (the road view's colours would make the CHDVs' lines alike).
-ROLE_COLOURS: dict[str, tuple[int, int, int]] = {
-    "TCAV": TCAV_COLOUR,
-    "FHDV2": (148, 103, 189),
-    "FHDV1": (31, 119, 180),
-    "PHDV1": (214, 39, 40),
-    "PHDV2": (227, 119, 194),
-}
 
 #: Status codes of the ``status`` series. CHDV: the relaxation level of the applied MPC solution.
 CHDV_STATUS_CODES = {"solved": 0, "relaxed_velocity": 1, "relaxed_gap": 2, "fallback_input": 3}
@@ -106,12 +134,22 @@ SERIES: dict[str, tuple[str, bool]] = {
     "qps": ("QPs solved per step", False),
     "iterations": ("solver iterations per step", False),
     "solve_time": ("solve time per step [ms]", False),
+    "thw_s": ("THW [s], a conflict below the line", True),
+    "ttc_s": ("TTC [s], a conflict below the line", True),
+    "drac_mps2": ("DRAC [m/s²], a conflict above the line", True),
 }
 SERIES_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("margins", ("gap_margin", "circle_margin", "velocity_margin")),
     ("motion", ("x", "v", "a", "jerk")),
     ("solver", ("velocity_slack", "status", "qps", "iterations", "solve_time")),
+    ("safety", ("thw_s", "ttc_s", "drac_mps2")),
 )
+#: The surrogate safety measures (:mod:`cavlc.core.ssm`): trace columns of the same names, each with
+#: its threshold (``Scenario.safety_measures``, a field of the same name) drawn as a line, an entity
+#: of its own (``threshold_entity``).
+SAFETY_SERIES = ("thw_s", "ttc_s", "drac_mps2")
+#: The TTC plot's axis, in thresholds: a TTC is often hundreds of seconds where the speeds are close.
+TTC_AXIS_THRESHOLDS = 5.0
 #: Series of wall-clock times, recorded only when asked (``Recorder(..., timings=True)``): they
 #: differ from run to run, so that two recordings of the same run would no longer compare equal.
 TIMING_SERIES = frozenset({"solve_time"})
@@ -207,6 +245,9 @@ class Recorded:
     pred_lengths: IntArray  # (S,) points per prediction
     pred_frame: IntArray  # (S,) frame of each prediction
     pred_row: IntArray  # (S,) row (the CHDV) of each prediction
+    #: (R,) each row's surrogate safety measures by trace column (``SAFETY_SERIES``; NaN: none), from
+    #: the run's trace (``Recorder.recorded`` with the result): the loop's rows do not carry them
+    measures: dict[str, FloatArray] = field(default_factory=dict)
 
     @property
     def frames(self) -> int:
@@ -327,33 +368,113 @@ class ViewBounds:
     ahead_m: float  # half-width of the TCAV-following view
     lanes: int
     lane_width_m: float
+    half_width_m: float = 0.9  # a vehicle's half width [m]
+    buffer_radius_m: float = 3.0  # R [m]
 
 
-def blueprint(b: ViewBounds, plots: str = "margins", timings: bool = False) -> rrb.Blueprint:
+#: The drawing area of the road view in a 1600 x 900 window (logical pixels) with the blueprint's
+#: shares: the labels' offsets are made for it. A label has a size in pixels, the road in metres;
+#: in a larger window the labels only get further apart.
+ROAD_VIEW_PX = (1580.0, 330.0)
+LABEL_PX = 24.0  # a label's height with its background: 5 px below its point, text, 4 px padding [px]
+CHAR_PX = 7.5  # a label character's width, at most [px]
+LABEL_PAD_PX = 12.0  # a label's background beyond its text, left and right together [px]
+
+
+def label_width_px(text: str) -> float:
+    """The width a label takes in the viewer, at most (``CHAR_PX`` a character, its background)."""
+    return CHAR_PX * len(text) + LABEL_PAD_PX
+
+
+@dataclass(frozen=True)
+class RoadLayout:
+    """Where the road view puts things (view coordinates, y down [m]), at its nominal scale.
+
+    Lane 0's centre is at ``y = 0``, lane ``k``'s at ``-k w``. Labels hang below their point
+    (Rerun draws a point's label from 5 px below it): a label *above* a box has its point
+    ``label_m + gap_m`` above the box's top edge, one *below* it at its bottom edge plus ``gap_m``.
+    Above the road, room for the labels of the top lane's CHDVs; below it, room for the TCAV's
+    label in lane 0, then the metre scale (a grid line every ``tick_m``, labelled at ``scale_y``)."""
+
+    px_per_m: float  # the nominal scale (``ROAD_VIEW_PX``)
+    label_m: float  # a label's height [m]
+    gap_m: float  # between a box and its label [m]
+    x_range: tuple[float, float]
+    y_range: tuple[float, float]
+    scale_y: float  # the scale's labels' points
+    tick_m: float  # the grid's spacing [m]
+    ticks: tuple[float, ...]  # x of the grid lines [m, x - x_TCAV]
+    lane_label_x: float  # the lane labels' points, in the left margin
+
+
+def road_layout(b: ViewBounds) -> RoadLayout:
+    """The road view's frame: every vehicle (``b.ahead_m`` each side of the TCAV), its circle and
+    label, the lane labels at its left and the metre scale below, with a margin; at the scale a
+    ``ROAD_VIEW_PX`` view draws it (the frame depends on the scale through the labels' sizes)."""
+    hw, R, top = b.half_width_m, b.buffer_radius_m, -(b.lanes - 1) * b.lane_width_m
+    lane_label_px = label_width_px(f"lane {b.lanes - 1}")
+    width_px, height_px = ROAD_VIEW_PX
+    s = width_px / (2.0 * b.ahead_m)
+    for _ in range(4):  # the frame's size depends on the labels', in metres: a fixed point, reached in 2-3
+        label, gap, margin = LABEL_PX / s, 3.0 / s, 10.0 / s
+        y0 = min(top - R, top - hw - gap - label) - margin
+        scale_y = max(R, hw + gap + label) + 4.0 / s
+        y1 = scale_y + label + margin
+        x0 = -b.ahead_m - (lane_label_px + 6.0) / s
+        s = min(width_px / (b.ahead_m - x0), height_px / (y1 - y0))
+    tick = next((t for t in (5.0, 10.0, 20.0, 50.0, 100.0) if t * s >= 70.0), 200.0)
+    n = int((b.ahead_m - label_width_px("+000 m") / 2.0 / s) // tick)  # each grid label inside the view
+    return RoadLayout(
+        px_per_m=s,
+        label_m=LABEL_PX / s,
+        gap_m=3.0 / s,
+        x_range=(x0, b.ahead_m),
+        y_range=(y0, y1),
+        scale_y=scale_y,
+        tick_m=tick,
+        ticks=tuple(tick * k for k in range(-n, n + 1)),
+        lane_label_x=-b.ahead_m - (lane_label_px / 2.0 + 3.0) / s,
+    )
+
+
+def blueprint(
+    b: ViewBounds, plots: str = "margins", timings: bool = False, lane_changes: int = 1, ttc_s: float = 3.0
+) -> rrb.Blueprint:
     """The viewer layout: the road in the TCAV's frame on top; below it the plots by kind (the tab
     ``plots`` in front, see ``SERIES_GROUPS``; the solve times' plot only with ``timings``) beside the
-    events and the document of the run (scenario and provenance); the time panel on ``sim_time``.
+    legend of the vehicles' colours (``lane_changes`` rows of CHDVs), the lane changes' key events,
+    and in tabs the per-step events and the document of the run (scenario and provenance); the time
+    panel on ``sim_time``. The TTC plot's axis goes to ``TTC_AXIS_THRESHOLDS`` times ``ttc_s``, its
+    threshold.
 
     Every view, container and view property is one chunk of the file's blueprint, about 0.1 ms each
     (Rerun builds it in Python, then encodes it and lists it in the file's footer): the layout has no
     piece that does not show something (docs/recording.md, "Cost")."""
     import rerun.blueprint as rrb
 
-    w = b.lane_width_m
-    y_range = (-(b.lanes - 0.5) * w - 1.0, 0.5 * w + 1.0)  # view y (lane 0 at the bottom)
+    frame = road_layout(b)
     follow = rrb.Spatial2DView(
         origin=RELATIVE,
         # the road's entities, seen through the transform of the TCAV's frame, but boxes of its own (_log_vehicles)
         contents=["/road/**", f"- {WORLD}/vehicles"],
         name="Road in the TCAV's frame (x − x_TCAV)",
-        visual_bounds=rrb.VisualBounds2D(x_range=(-b.ahead_m, b.ahead_m), y_range=y_range),
+        visual_bounds=rrb.VisualBounds2D(x_range=frame.x_range, y_range=frame.y_range),
     )
-    plots_tabs, side = _plots_and_side(plots, timings)
+    (x0, x1), (y0, y1) = legend_bounds(lane_changes)
+    legend = rrb.Spatial2DView(
+        origin=LEGEND,
+        contents=_own_contents(),
+        name="Vehicles (grey circle on the road: inactive)",
+        visual_bounds=rrb.VisualBounds2D(x_range=(x0, x1), y_range=(y0, y1)),
+    )
+    plots_tabs, key, steps_and_document = _plots_and_side(plots, timings, ttc_s)
+    legend_px = y1 - y0 + 34.0  # its title bar
+    side = rrb.Vertical(legend, key, steps_and_document, row_shares=[legend_px, 215.0, 140.0])
     return rrb.Blueprint(
         rrb.Vertical(
             follow,
-            rrb.Horizontal(plots_tabs, side, column_shares=[3.0, 1.4]),
-            row_shares=[1.6, 3.9],
+            rrb.Horizontal(plots_tabs, side, column_shares=[3.0, 1.7]),
+            row_shares=[ROAD_VIEW_PX[1] + 24.0, 480.0],
         ),
         rrb.TimePanel(timeline="sim_time", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
@@ -367,43 +488,92 @@ def series_kinds(timings: bool = False) -> tuple[str, ...]:
 
 
 @functools.cache
-def _plots_and_side(plots: str, timings: bool) -> tuple[rrb.Tabs, rrb.Vertical]:
-    """The part of the layout that is the same for every run: the plots' tabs and the side column
-    (events, documents). Made once per process (a blueprint only reads them)."""
+def _own_contents() -> Any:
+    """A view's contents ``$origin/**``, made once (a view given a query string makes this archetype
+    each time it is logged)."""
+    import rerun.blueprint as rrb
+
+    return rrb.archetypes.ViewContents(query=["$origin/**"])
+
+
+#: Margins whose plots draw the zero line (``ZERO``): 0 is their constraint's boundary.
+MARGIN_SERIES = frozenset({"gap_margin", "circle_margin", "velocity_margin"})
+
+
+@functools.cache
+def _plots_and_side(plots: str, timings: bool, ttc_s: float) -> tuple[rrb.Tabs, rrb.TextLogView, rrb.Tabs]:
+    """The part of the layout that is the same for every run: the plots' tabs, the key events' view,
+    and the tabs of the per-step events and the document. Made once per process (a blueprint only
+    reads them)."""
     import rerun.blueprint as rrb
 
     kinds = series_kinds(timings)
-    # a view's contents, made once (a view given a query string makes this archetype each time it is logged)
-    own = rrb.archetypes.ViewContents(query=["$origin/**"])
+    own = _own_contents()
+    with_zero = rrb.archetypes.ViewContents(query=["$origin/**", ZERO])
+    # no legend of its own on any plot: the legend view has every vehicle's colour (the viewer's
+    # default, a legend on every plot at its lower left, would hide where the margins start)
+    no_legend = rrb.PlotLegend(visible=False)
+    ttc_axis = rrb.ScalarAxis(range=(0.0, TTC_AXIS_THRESHOLDS * ttc_s))
     tabs = []
     for group, all_names in SERIES_GROUPS:
         names = [n for n in all_names if n in kinds]
         views = [
             rrb.TimeSeriesView(
                 origin=f"{PLOTS}/{n}",
-                contents=own,
+                contents=with_zero if n in MARGIN_SERIES else own,
                 name=SERIES[n][0],
-                # one legend per tab: the viewer's default, a legend on every plot at its lower left, hides
-                # where the margins start
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop if i == 0 else None, visible=i == 0),
+                plot_legend=no_legend,
+                axis_y=ttc_axis if n == "ttc_s" else None,
             )
-            for i, n in enumerate(names)
+            for n in names
         ]
         tabs.append(rrb.Grid(*views, grid_columns=len(views) if len(views) < 4 else (len(views) + 1) // 2, name=group))
-    side = rrb.Vertical(
-        rrb.TextLogView(
-            origin=EVENTS,
-            contents=own,
-            name="Events",
-            # without it, a column of the entity path too, the same on every row
-            columns=rrb.TextLogColumns(
-                text_log_columns=[rrb.encodings.TextLogColumn(k) for k in ("LogLevel", "Body")],
-            ),
-        ),
-        rrb.TextDocumentView(origin=RUN_DOCUMENT, contents=own, name="Scenario and provenance"),
-        row_shares=[1.0, 1.0],
+    # without them, a column of the entity path too, the same on every row
+    columns = rrb.TextLogColumns(text_log_columns=[rrb.encodings.TextLogColumn(k) for k in ("LogLevel", "Body")])
+    key = rrb.TextLogView(
+        origin=KEY_EVENTS,
+        contents=own,
+        name="Lane changes: feasible, started, completed, aborted, failed",
+        columns=columns,
     )
-    return rrb.Tabs(*tabs, active_tab=[g for g, _ in SERIES_GROUPS].index(plots)), side
+    detail = rrb.Tabs(
+        rrb.TextLogView(origin=STEP_EVENTS, contents=own, name="Per-step events", columns=columns),
+        rrb.TextDocumentView(origin=RUN_DOCUMENT, contents=own, name="Scenario and provenance"),
+    )
+    return rrb.Tabs(*tabs, active_tab=[g for g, _ in SERIES_GROUPS].index(plots)), key, detail
+
+
+# The legend view's grid, in its own units (nominal pixels): a column for the lane changes' names,
+# then one per role, rear to front as on the road; a row of the roles' names on top, then the lane
+# changes, the last on top as their lanes are, and the TCAV at the bottom.
+_LEGEND_FIRST_PX = 112.0
+_LEGEND_COLUMN_PX = 86.0
+_LEGEND_ROW_PX = 26.0
+
+
+def legend_bounds(lane_changes: int) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The legend view's frame (x, y ranges) for ``lane_changes`` rows of CHDVs."""
+    rows = lane_changes + 2
+    half = _LEGEND_FIRST_PX / 2.0
+    return (-half - 4.0, half + len(ROLES) * _LEGEND_COLUMN_PX + 4.0), (-6.0, rows * _LEGEND_ROW_PX + 2.0)
+
+
+def legend_entries(scenario: Scenario) -> list[tuple[float, float, str, tuple[int, int, int]]]:
+    """The legend's labels: ``(x, y, text, colour)``, their points in the legend's grid (the text
+    hangs below). A CHDV's entry is its cooperation, in its colour (its id too when it is not its
+    lane change's default, ``lc<j>.<role>``)."""
+    colour = vehicle_colours(scenario)
+    n = len(scenario.lane_changes)
+    x = [0.0] + [(_LEGEND_FIRST_PX + _LEGEND_COLUMN_PX) / 2.0 + k * _LEGEND_COLUMN_PX for k in range(len(ROLES))]
+    out = [(x[k + 1], 0.0, role, SCALE_COLOUR) for k, role in enumerate(ROLES)]
+    for j, lc in enumerate(scenario.lane_changes):
+        y = (n - j) * _LEGEND_ROW_PX
+        out.append((x[0], y, f"lc{j} → lane {lc.target_lane}", SCALE_COLOUR))
+        for c in lc.chdvs:
+            text = c.cooperation if c.id == f"lc{j}.{c.role}" else f"{c.id}: {c.cooperation}"
+            out.append((x[1 + ROLES.index(c.role)], y, text, colour[c.id]))
+    out.append((x[0], (n + 1) * _LEGEND_ROW_PX, scenario.cav.id, TCAV_COLOUR))
+    return out
 
 
 def provenance_rows(prov: dict[str, Any]) -> list[tuple[str, str]]:
@@ -498,7 +668,8 @@ class Recorder:
         last = _final_rows(result) if result is not None else ()
         if last and self._steps and last[0].step <= self._steps[-1].step:
             last = ()
-        return Recorded.of(self._steps, last)
+        rec = Recorded.of(self._steps, last)
+        return rec if result is None else replace(rec, measures=_measures(rec, result))
 
     def finish(self, result: RunResult | None = None) -> Path:
         """Write the recording (the run's final state too, given ``result``) and move it into place."""
@@ -531,12 +702,21 @@ class Recorder:
 
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
         stream.set_log_time_enabled(False)
-        stream.save(path, default_blueprint=blueprint(bounds, timings=self.timings))
+        stream.save(
+            path,
+            default_blueprint=blueprint(
+                bounds,
+                timings=self.timings,
+                lane_changes=len(self.scenario.lane_changes),
+                ttc_s=self.scenario.safety_measures.ttc_s,
+            ),
+        )
         stream.send_recording_name(self.scenario.name)
         prov = run_provenance(self.scenario)
         stream.send_property(PROVENANCE_PROPERTY, rr.AnyValues(**property_values(prov)))
         static = _Batch(1)
         _log_documents(static, self.scenario, prov)
+        _log_legend(static, self.scenario)
         if rec.frames:
             steps = _Batch(rec.frames, step=rec.step, sim_time=_ns(rec.t_s))
             _log_road_views(steps, static, self.scenario, rec, bounds)
@@ -554,13 +734,34 @@ class Recorder:
         sc = self.scenario
         R = sc.vehicle.buffer_radius_m
         pad = R + 2.0
+        geometry = (sc.road.lanes, sc.road.lane_width_m, sc.vehicle.width_m / 2.0, R)
         if len(rec.x) == 0:
-            return ViewBounds(-pad, pad, 30.0, sc.road.lanes, sc.road.lane_width_m)
+            return ViewBounds(-pad, pad, 30.0, *geometry)
         spread = float(np.max(np.abs(rec.x - rec.tcav_x[rec.frame])))
         ahead = min(max(spread + pad, 30.0), 150.0)
-        return ViewBounds(
-            float(rec.x.min()) - pad, float(rec.x.max()) + pad, ahead, sc.road.lanes, sc.road.lane_width_m
-        )
+        return ViewBounds(float(rec.x.min()) - pad, float(rec.x.max()) + pad, ahead, *geometry)
+
+
+def _measures(rec: Recorded, result: RunResult) -> dict[str, FloatArray]:
+    """The run's surrogate safety measures (its trace's ``SAFETY_SERIES`` columns) at each recorded
+    row, found by (step, vehicle); NaN where the trace has none."""
+    cols = result.trace_columns()
+    have = [k for k in SAFETY_SERIES if k in cols]
+    if not have or len(rec.x) == 0:
+        return {}
+    code = {v: i for i, v in enumerate(dict.fromkeys([*map(str, cols["vehicle"].tolist()), *rec.vehicle]))}
+    n = len(code)
+    trace_key = cols["step"].astype(np.int64) * n + np.array([code[str(v)] for v in cols["vehicle"].tolist()])
+    rec_key = rec.step[rec.frame] * n + np.array([code[v] for v in rec.vehicle], dtype=np.int64)
+    order = np.argsort(trace_key, kind="stable")
+    at = np.clip(np.searchsorted(trace_key[order], rec_key), 0, len(order) - 1)
+    found = trace_key[order][at] == rec_key
+    return {k: np.where(found, np.asarray(cols[k], dtype=np.float64)[order][at], np.nan) for k in have}
+
+
+def threshold_entity(kind: str) -> str:
+    """The line of a safety measure's threshold, drawn in its plot (a child of ``/plots/<kind>``)."""
+    return f"{PLOTS}/{kind}/threshold"
 
 
 def _final_rows(result: RunResult) -> tuple[VehicleRow, ...]:
@@ -597,13 +798,43 @@ def _packed(rgba: Any) -> NDArray[np.uint32]:
     return out.astype(np.uint32)
 
 
-def _colours(scenario: Scenario) -> dict[str, tuple[int, int, int]]:
-    """Road-view colour of each vehicle id: the TCAV's, or its cooperation's (Figure 2)."""
+def vehicle_colours(scenario: Scenario) -> dict[str, tuple[int, int, int]]:
+    """Each vehicle's colour, by id, in every view: the TCAV orange, the CHDVs ``CHDV_PALETTE`` in
+    the scenario's order (lane change by lane change, rear to front), then, past the palette, colours
+    spread around the hue circle by the golden angle (distinct from each other and the palette)."""
     out = {scenario.cav.id: TCAV_COLOUR}
+    ids = [c.id for lc in scenario.lane_changes for c in lc.chdvs]
+    taken = {TCAV_COLOUR, *CHDV_PALETTE}
+    for k, vid in enumerate(ids):
+        if k < len(CHDV_PALETTE):
+            out[vid] = CHDV_PALETTE[k]
+            continue
+        m = k - len(CHDV_PALETTE)
+        while True:
+            rgb = _hsv((0.11 + 0.381966 * m) % 1.0, 0.55 + 0.25 * (m % 2), 0.95 - 0.15 * ((m // 2) % 2))
+            m += 1
+            if rgb not in taken:
+                break
+        taken.add(rgb)
+        out[vid] = rgb
+    return out
+
+
+def _hsv(h: float, s: float, v: float) -> tuple[int, int, int]:
+    import colorsys
+
+    r, g, b = colorsys.hsv_to_rgb(h, s, v)
+    return (round(r * 255), round(g * 255), round(b * 255))
+
+
+def _circle_colours(scenario: Scenario) -> dict[str, tuple[int, int, int]]:
+    """Each vehicle's buffer circle: its colour, grey for a less active CHDV (the paper's Figure 2)."""
+    colour = vehicle_colours(scenario)
     for lc in scenario.lane_changes:
         for c in lc.chdvs:
-            out[c.id] = ACTIVE_COLOUR if c.cooperation == "active" else INACTIVE_COLOUR
-    return out
+            if c.cooperation != "active":
+                colour[c.id] = INACTIVE_COLOUR
+    return colour
 
 
 # ---- the record batches ----------------------------------------------------------------------------
@@ -761,6 +992,19 @@ def _log_documents(static: _Batch, scenario: Scenario, prov: dict[str, Any] | No
     static.add(RUN_DOCUMENT, rr.TextDocument.descriptor_media_type(), [rr.MediaType.MARKDOWN.value])
 
 
+def _log_legend(static: _Batch, scenario: Scenario) -> None:
+    """The legend of the vehicles' colours (``LEGEND``, :func:`legend_entries`): labels in colour."""
+    import rerun as rr
+
+    entries = legend_entries(scenario)
+    dots = rr.Points2D
+    static.add(LEGEND, dots.descriptor_positions(), np.array([(x, y) for x, y, _, _ in entries]))
+    static.add(LEGEND, dots.descriptor_labels(), [t for _, _, t, _ in entries])
+    static.add(LEGEND, dots.descriptor_colors(), _packed([c for _, _, _, c in entries]))
+    static.add(LEGEND, dots.descriptor_radii(), [0.0])
+    static.add(LEGEND, dots.descriptor_show_labels(), [True])
+
+
 def run_document(scenario: Scenario, prov: dict[str, Any] | None = None) -> str:
     """The text of ``RUN_DOCUMENT``: the scenario as loaded (YAML, SI units), then a table of its
     provenance (``prov``; by default the run's, :func:`cavlc.outputs.summary.run_provenance`)."""
@@ -796,7 +1040,7 @@ def _log_road(static: _Batch, b: ViewBounds) -> None:
     dashes) over the run's extent and, beyond it, as far as the TCAV's frame can see."""
     import rerun as rr
 
-    margin = 2.0 * b.ahead_m + _DASH_PERIOD_M
+    margin = 2.5 * b.ahead_m + _DASH_PERIOD_M  # the view's width and its left margin
     x0, x1 = b.x_min_m - margin, b.x_max_m + margin
     start = math.floor(x0 / _DASH_PERIOD_M) * _DASH_PERIOD_M
     dashes = (
@@ -838,20 +1082,51 @@ def _log_road_views(steps: _Batch, static: _Batch, scenario: Scenario, rec: Reco
     import rerun as rr
 
     _log_road(static, b)
-    colour = _colours(scenario)
-    row_colours = _packed([colour.get(v, INACTIVE_COLOUR) for v in rec.vehicle])
+    colour = vehicle_colours(scenario)
+    row_colours = _packed([colour[v] for v in rec.vehicle])
     _log_scene(steps, WORLD, scenario, rec, row_colours)
     translation = np.column_stack([rec.tcav_x, np.zeros(rec.frames), np.zeros(rec.frames)])
     steps.add(RELATIVE, rr.Transform3D.descriptor_translation(), translation)
-    # the lane labels, in that frame at its left; on the same entity (one chunk, not a static one more)
-    dots, n = rr.Points2D, b.lanes
-    labels = np.column_stack([np.full(n, -b.ahead_m + 4.0), road_y(np.arange(n) * b.lane_width_m)])
-    steps.add(RELATIVE, dots.descriptor_positions(), np.tile(labels, (rec.frames, 1)))
-    steps.add(RELATIVE, dots.descriptor_labels(), _repeat([f"lane {i}" for i in range(n)], rec.frames))
-    steps.constant(RELATIVE, dots.descriptor_radii(), 0.01)
-    steps.add(RELATIVE, dots.descriptor_colors(), _packed([CENTRE_COLOUR] * rec.frames))
+    # in that frame: the lane labels at its left, the metre grid and its labels below the road; on the
+    # same entity (one chunk, not a static one more)
+    frame = road_layout(b)
+    dots, lines, n, w = rr.Points2D, rr.LineStrips2D, b.lanes, b.lane_width_m
+    ticks = np.array(frame.ticks)
+    lane_y = road_y(np.arange(n) * w) - 0.5 * LABEL_PX / frame.px_per_m  # the label's middle on the lane's centre
+    where = np.concatenate(
+        [
+            np.column_stack([np.full(n, frame.lane_label_x), lane_y]),
+            np.column_stack([ticks, np.full(len(ticks), frame.scale_y)]),
+        ]
+    )
+    texts = [f"lane {i}" for i in range(n)] + [_metres(t) for t in frame.ticks]
+    steps.add(RELATIVE, dots.descriptor_positions(), np.tile(where, (rec.frames, 1)))
+    steps.add(RELATIVE, dots.descriptor_labels(), _repeat(texts, rec.frames))
+    steps.add(
+        RELATIVE,
+        dots.descriptor_colors(),
+        np.tile(_packed([CENTRE_COLOUR] * n + [SCALE_COLOUR] * len(ticks)), rec.frames),
+    )
+    steps.constant(RELATIVE, dots.descriptor_radii(), 0.0)
+    steps.constant(RELATIVE, dots.descriptor_show_labels(), True)
     steps.constant(RELATIVE, dots.descriptor_draw_order(), 2.0)
-    _log_vehicles(steps, RELATIVE, scenario, rec, rec.tcav_x, row_colours)
+    grid = np.zeros((len(ticks), 2, 2))
+    grid[:, :, 0] = ticks[:, None]
+    grid[:, 0, 1], grid[:, 1, 1] = road_y((n - 0.5) * w), frame.scale_y - 1.0 / frame.px_per_m
+    steps.add(
+        RELATIVE,
+        lines.descriptor_strips(),
+        (np.tile(grid.reshape(-1, 2), (rec.frames, 1)), np.full(len(ticks) * rec.frames, 2)),
+    )
+    steps.add(RELATIVE, lines.descriptor_colors(), _packed([GRID_COLOUR] * rec.frames))
+    steps.constant(RELATIVE, lines.descriptor_radii(), -0.75)  # negative: in UI points, whatever the zoom
+    steps.constant(RELATIVE, lines.descriptor_draw_order(), 0.5)
+    _log_vehicles(steps, RELATIVE, scenario, rec, rec.tcav_x, row_colours, frame)
+
+
+def _metres(x: float) -> str:
+    """A grid line's label: its distance to the TCAV, ``−20 m``, ``0 m``, ``+20 m``."""
+    return "0 m" if x == 0 else f"{'+' if x > 0 else '−'}{abs(x):g} m"
 
 
 def _log_scene(steps: _Batch, root: str, scenario: Scenario, rec: Recorded, row_colours: Any) -> None:
@@ -860,57 +1135,68 @@ def _log_scene(steps: _Batch, root: str, scenario: Scenario, rec: Recorded, row_
     radii, ...) are one value per row: no static chunk of their own per entity."""
     import rerun as rr
 
-    colour = _colours(scenario)
+    colour = vehicle_colours(scenario)
+    circle = _circle_colours(scenario)
     centres = np.column_stack([rec.x, -rec.y])
     R = scenario.vehicle.buffer_radius_m
     _log_vehicles(steps, root, scenario, rec, None, row_colours)
 
     circles, entity = rr.Ellipses2D, f"{root}/buffer_circles"
     steps.add(entity, circles.descriptor_centers(), centres, rec.counts)
-    steps.add(entity, circles.descriptor_colors(), row_colours, rec.counts)
+    steps.add(entity, circles.descriptor_colors(), _packed([circle[v] for v in rec.vehicle]), rec.counts)
     steps.add(entity, circles.descriptor_half_sizes(), np.full((len(rec.x), 2), R), rec.counts)
     steps.constant(entity, circles.descriptor_line_radii(), 0.05)
     steps.constant(entity, circles.descriptor_draw_order(), 20.0)
 
     # the TCAV's plan and the CHDVs' predictions: strips from the current position, and the predicted
-    # points k = 1..Np as dots (their spacing is the speed) on the same entity
+    # points k = 1..Np as dots (their spacing is the speed) on the same entity, in the vehicle's colour
     lines, dots = rr.LineStrips2D, rr.Points2D
     plan_frame = np.repeat(np.arange(rec.frames), rec.plan_counts)
     plan = rec.plan_points
     plan_lengths = rec.plan_counts[rec.plan_counts > 0]
     later = ~_firsts(plan_lengths, len(plan))
     entity = f"{root}/tcav_plan"
+    tcav = _packed([TCAV_COLOUR] * steps.rows)
     steps.add(entity, lines.descriptor_strips(), (plan, plan_lengths), (rec.plan_counts > 0).astype(np.int64))
-    steps.add(entity, lines.descriptor_colors(), _packed([TCAV_COLOUR] * steps.rows))
+    steps.add(entity, lines.descriptor_colors(), tcav)
     steps.constant(entity, lines.descriptor_radii(), 0.15)
     steps.constant(entity, lines.descriptor_draw_order(), 25.0)
     steps.add(entity, dots.descriptor_positions(), plan[later], np.bincount(plan_frame[later], minlength=rec.frames))
+    steps.add(entity, dots.descriptor_colors(), tcav)  # one a row: every dot of the row
     _horizon_style(steps, entity)
 
     pred_point_frame = np.repeat(rec.pred_frame, rec.pred_lengths)
     preds = rec.pred_points
     later = ~_firsts(rec.pred_lengths, len(preds))
-    pred_colours = _packed(
-        [(*colour.get(rec.vehicle[i], INACTIVE_COLOUR), PREDICTION_ALPHA) for i in rec.pred_row.tolist()]
-    )
+    strip_rgb = np.array([colour[rec.vehicle[i]] for i in rec.pred_row.tolist()], dtype=np.uint32).reshape(-1, 3)
+    alpha = np.full((len(strip_rgb), 1), PREDICTION_ALPHA, dtype=np.uint32)
     entity = f"{root}/chdv_predictions"
     steps.add(entity, lines.descriptor_strips(), (preds, rec.pred_lengths), rec.pred_counts)
-    steps.add(entity, lines.descriptor_colors(), pred_colours, rec.pred_counts)
+    steps.add(entity, lines.descriptor_colors(), _packed(np.hstack([strip_rgb, alpha])), rec.pred_counts)
     steps.constant(entity, lines.descriptor_radii(), 0.12)
     steps.constant(entity, lines.descriptor_draw_order(), 24.0)
-    steps.add(
-        entity, dots.descriptor_positions(), preds[later], np.bincount(pred_point_frame[later], minlength=rec.frames)
-    )
+    later_frames = np.bincount(pred_point_frame[later], minlength=rec.frames)
+    steps.add(entity, dots.descriptor_positions(), preds[later], later_frames)
+    steps.add(entity, dots.descriptor_colors(), np.repeat(_packed(strip_rgb), rec.pred_lengths)[later], later_frames)
     _horizon_style(steps, entity)
 
 
 def _log_vehicles(
-    steps: _Batch, root: str, scenario: Scenario, rec: Recorded, offset_m: FloatArray | None, colours: Any
+    steps: _Batch,
+    root: str,
+    scenario: Scenario,
+    rec: Recorded,
+    offset_m: FloatArray | None,
+    colours: Any,
+    frame: RoadLayout | None = None,
 ) -> None:
-    """The vehicles' boxes, labelled with their ids (``<root>/vehicles``), x less ``offset_m`` of the frame.
+    """The vehicles' boxes, with their ids as labels (``<root>/vehicles``), x less ``offset_m`` of the frame.
 
-    The TCAV's frame has boxes of its own and its view leaves out the road's: the viewer (Rerun
-    0.41) draws the labels of entities it shows through a transform at the wrong place."""
+    In the TCAV's frame (``frame`` given), the labels shown are short ones on points of the same
+    entity (:func:`vehicle_labels`), above or below the box, away from the TCAV's path; the boxes'
+    own labels are hidden (the viewer puts them under the box, wrapped to its width). The TCAV's
+    frame has boxes of its own and its view leaves out the road's: the viewer (Rerun 0.41) draws the
+    labels of entities it shows through a transform at the wrong place."""
     import rerun as rr
 
     x = rec.x if offset_m is None else rec.x - offset_m[rec.frame]
@@ -920,17 +1206,46 @@ def _log_vehicles(
     steps.add(entity, boxes.descriptor_colors(), colours, rec.counts)
     steps.add(entity, boxes.descriptor_labels(), rec.vehicle, rec.counts)
     steps.add(entity, boxes.descriptor_half_sizes(), np.tile(half, (len(rec.x), 1)), rec.counts)  # one per box
-    steps.constant(entity, boxes.descriptor_show_labels(), True)
+    steps.constant(entity, boxes.descriptor_show_labels(), frame is None)
     steps.constant(entity, boxes.descriptor_draw_order(), 30.0)
     steps.constant(entity, boxes.descriptor_radii(), 0.06)
+    if frame is None:
+        return
+    points, texts = vehicle_labels(scenario, rec, frame, x)
+    dots = rr.Points2D
+    steps.add(entity, dots.descriptor_positions(), points, rec.counts)
+    steps.add(entity, dots.descriptor_labels(), texts, rec.counts)
+    steps.add(entity, dots.descriptor_colors(), colours, rec.counts)
+    steps.constant(entity, dots.descriptor_radii(), 0.0)
+    steps.constant(entity, dots.descriptor_show_labels(), True)
+    steps.constant(entity, dots.descriptor_draw_order(), 31.0)
+
+
+def vehicle_labels(scenario: Scenario, rec: Recorded, frame: RoadLayout, x: FloatArray) -> tuple[FloatArray, list[str]]:
+    """Each row's label in the road view: its point (view coordinates, x given) and its text.
+
+    The text is short, the CHDV's role (the lane change under way is the only one on the road; the
+    legend names the vehicle) or the TCAV's id. A CHDV's label is on the side of its lane away from
+    the lane the TCAV comes from (above its box when the TCAV changes to a higher lane), the TCAV's
+    on the side away from its target lane: no label is between the TCAV and its target lane, where
+    its path is, and the labels of one lane are side by side (``road_layout`` frames them)."""
+    lanes = [scenario.cav.lane] + [lc.target_lane for lc in scenario.lane_changes]
+    up = np.array([b >= a for a, b in itertools.pairwise(lanes)] or [True])
+    j = np.clip(rec.lane_change, 0, len(up) - 1)
+    tcav = np.array([r == "TCAV" for r in rec.role], dtype=bool)
+    above = up[j] != tcav
+    hw = scenario.vehicle.width_m / 2.0
+    y = road_y(rec.y)
+    label_y = np.where(above, y - hw - frame.gap_m - frame.label_m, y + hw + frame.gap_m)
+    texts = [scenario.cav.id if t else r for t, r in zip(tcav.tolist(), rec.role, strict=True)]
+    return np.column_stack([x, label_y]), texts
 
 
 def _horizon_style(steps: _Batch, entity: str) -> None:
-    """The predicted points: white dots above the strips."""
+    """The predicted points: dots above the strips (their colour is the vehicle's, logged apart)."""
     import rerun as rr
 
     steps.constant(entity, rr.Points2D.descriptor_radii(), 0.3)
-    steps.add(entity, rr.Points2D.descriptor_colors(), _packed([HORIZON_COLOUR] * steps.rows))
     steps.constant(entity, rr.Points2D.descriptor_draw_order(), 26.0)
 
 
@@ -948,8 +1263,9 @@ NO_VALUE = math.inf
 def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded, kinds: Sequence[str]) -> None:
     """One entity per kind, ``/plots/<kind>``, with one scalar per vehicle at every frame: instance
     ``i`` is the series of one vehicle (the TCAV first where the kind applies to it, then the CHDVs
-    lane change by lane change, rear to front), named by its id and coloured by its role
-    (``SeriesLines`` on every row, so that any time range finds them).
+    lane change by lane change, rear to front), named by its id and in its colour (``vehicle_colours``,
+    as on the road; ``SeriesLines`` on every row, so that any time range finds them). The margins'
+    plots also draw ``ZERO``, a line at 0.
 
     Where a vehicle has no value (before or after its lane change; what is applied, at the final
     state; a margin without its reference) the series holds ``NO_VALUE``, +inf: the viewer draws
@@ -1005,9 +1321,13 @@ def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded, kinds: Sequenc
         "iterations": (rec.iterations, known & ~np.isnan(rec.iterations)),
         "solve_time": (rec.solve_ms, known & ~np.isnan(rec.solve_ms)),
     }
+    for k in SAFETY_SERIES:
+        m = rec.measures.get(k, np.full(len(rec.x), np.nan))
+        values[k] = (m, known & np.isfinite(m))
     # the styles, one Arrow array each for every kind: with the TCAV, and without
     names = [v if v.endswith(role) else f"{v} ({role})" for _, role, v in chdvs]
-    colours = [ROLE_COLOURS.get(role, INACTIVE_COLOUR) for _, role, _ in chdvs]
+    colour = vehicle_colours(scenario)
+    colours = [colour[v] for _, _, v in chdvs]
     styles = {
         with_tcav: (
             _repeat([scenario.cav.id, *names] if with_tcav else names, rec.frames),
@@ -1028,20 +1348,47 @@ def _log_series(steps: _Batch, scenario: Scenario, rec: Recorded, kinds: Sequenc
         steps.add(entity, rr.SeriesLines.descriptor_names(), styles[with_tcav][0])
         steps.add(entity, rr.SeriesLines.descriptor_colors(), styles[with_tcav][1])
         steps.add(entity, rr.SeriesLines.descriptor_widths(), widths)
+    for kind in SAFETY_SERIES:  # each measure's threshold, a line
+        if kind not in kinds:
+            continue
+        limit = float(getattr(scenario.safety_measures, kind))
+        unit = SERIES[kind][0].split("[")[1].split("]")[0]
+        entity = threshold_entity(kind)
+        steps.add(entity, rr.Scalars.descriptor_scalars(), np.full(rec.frames, limit))
+        steps.add(entity, rr.SeriesLines.descriptor_names(), _repeat([f"threshold {limit:g} {unit}"], rec.frames))
+        steps.add(entity, rr.SeriesLines.descriptor_colors(), _packed([ZERO_COLOUR] * rec.frames))
+        steps.constant(entity, rr.SeriesLines.descriptor_widths(), 1.0)
+    if MARGIN_SERIES & set(kinds):  # the margins' zero line: their constraint's boundary
+        steps.add(ZERO, rr.Scalars.descriptor_scalars(), np.zeros(rec.frames))
+        steps.add(ZERO, rr.SeriesLines.descriptor_names(), _repeat(["0: the constraint's boundary"], rec.frames))
+        steps.add(ZERO, rr.SeriesLines.descriptor_colors(), _packed([ZERO_COLOUR] * rec.frames))
+        steps.constant(ZERO, rr.SeriesLines.descriptor_widths(), 1.0)
+
+
+def is_key_event(e: Event) -> bool:
+    """Whether ``e`` tells a lane change's story (``KEY_EVENTS``): feasible, started, completed,
+    aborted, or failed (an error that ends it: not feasible within the wait, the time limit)."""
+    return e.kind in KEY_EVENT_KINDS or (e.kind == "infeasible_start" and e.level == "error")
 
 
 def _log_events(stream: Any, events: Sequence[Event]) -> None:
-    """The loop's events as a text log with levels (one row each, in order)."""
+    """The loop's events as text logs with levels, one row each, in order: the lane changes' key
+    events (``KEY_EVENTS``) apart from the rest (``STEP_EVENTS``: waiting, solver failures, fallbacks)."""
     import rerun as rr
 
     if not events:
         return
-    batch = _Batch(
-        len(events), step=np.array([e.step for e in events], dtype=np.int64), sim_time=_ns([e.t for e in events])
-    )
-    batch.add(EVENTS, rr.TextLog.descriptor_text(), [event_text(e) for e in events])
-    batch.add(EVENTS, rr.TextLog.descriptor_level(), [e.level.upper() for e in events])
-    batch.send(stream)
+    key = [is_key_event(e) for e in events]
+    for entity, chosen in ((KEY_EVENTS, True), (STEP_EVENTS, False)):
+        these = [e for e, k in zip(events, key, strict=True) if k == chosen]
+        if not these:
+            continue
+        batch = _Batch(
+            len(these), step=np.array([e.step for e in these], dtype=np.int64), sim_time=_ns([e.t for e in these])
+        )
+        batch.add(entity, rr.TextLog.descriptor_text(), [event_text(e) for e in these])
+        batch.add(entity, rr.TextLog.descriptor_level(), [e.level.upper() for e in these])
+        batch.send(stream)
 
 
 def event_text(e: Event) -> str:
