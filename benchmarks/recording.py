@@ -13,16 +13,20 @@ half a second once per process, is not counted), ``run_scenario`` alone and
 ``Recorder.finish`` (columns sent, file flushed, footer written, renamed:
 everything a user of ``cavlc run`` waits for), alternating the two so that a
 change of load (the machine may be shared) hits both alike, and prints the
-medians and their ratio, and the time added in milliseconds. Target: ratio
-<= 1.5. Each is also timed in CPU time of the process (``time.process_time``,
+medians and their ratio, and the time added in milliseconds. Targets: ratio
+<= 1.5, and <= 1.3 on the long run (``six``, as users of long runs feel it).
+Each is also timed in CPU time of the process (``time.process_time``,
 every thread of it, Rerun's included): on a shared machine the wall clock
 of a 10 ms run moves with the others' load, the CPU time much less.
 
-It also prints Rerun's fixed floor for each run: an empty recording of the
-same blueprint as ``Recorder`` opens and closes it (stream, ``save`` with the
-embedded blueprint, recording name, ``disconnect``, rename), no data at all;
-``(without + floor) / without`` is the best ratio any recording with that
-blueprint could reach.
+It also prints the fixed cost of a recording for each run, what it pays
+whatever the run's length: ``Recorder.finish`` of a recorder that saw no step
+(stream, ``save`` with the embedded blueprint, recording name and provenance,
+the document and the legend, the road's markings, ``disconnect`` with the
+footer, rename); ``(without + fixed) / without`` is the best ratio a recording
+could reach. Of it, the blueprint (the same without ``default_blueprint``) and
+the footer (the same with ``write_footer=False``), each the difference of the
+medians, the three alternated.
 
 It then times the same runs end to end, as users meet them: ``cavlc run
 SCENARIO --out x.rrd`` against ``cavlc run SCENARIO --no-record``, each a
@@ -43,6 +47,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+
+# Rerun's own log: without it, every recording written without its footer (the fixed cost's split)
+# warns on stderr that its file has no manifest, which is the point of that measurement
+os.environ.setdefault("RUST_LOG", "error")
 import statistics
 import subprocess
 import sys
@@ -54,7 +62,7 @@ from typing import Any
 
 from cavlc.core.config import LaneChange, Scenario
 from cavlc.core.loop import run_scenario
-from cavlc.outputs.recording import APPLICATION_ID, Recorder, blueprint
+from cavlc.outputs.recording import Recorder
 from cavlc.scenario import load_scenario, to_document
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -108,25 +116,38 @@ def recorded(scenario: Scenario, out: Path) -> float:
     return time.perf_counter() - t0
 
 
-def floor(scenario: Scenario, out: Path) -> tuple[float, float]:
-    """Rerun's fixed cost with this run's blueprint, as ``Recorder`` opens and closes a file: stream,
-    save + blueprint, recording name, disconnect, rename; no data. Wall-clock and CPU time [s]."""
-    recorder = Recorder(scenario, out)
-    result = run_scenario(scenario, recorder)
-    bounds = recorder.bounds(recorder.recorded(result))
+def fixed(scenario: Scenario, out: Path, repeats: int) -> dict[str, float]:
+    """The fixed cost of a recording: ``Recorder.finish`` of a recorder that saw no step, whole, without
+    the blueprint and without the footer (alternated, medians of ``repeats``) [ms, wall clock and CPU]."""
     import rerun as rr
 
-    tmp = out.with_suffix(".part")
+    save = rr.RecordingStream.save
 
-    def empty() -> None:
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=recorder.recording_id)
-        rec.set_log_time_enabled(False)
-        rec.save(tmp, default_blueprint=blueprint(bounds))
-        rec.send_recording_name(scenario.name)
-        rec.disconnect()
-        os.replace(tmp, out)
+    def variant(how: str) -> tuple[float, float]:
+        def patched(self: Any, path: Any, default_blueprint: Any = None, **kw: Any) -> None:
+            if how == "no_blueprint":
+                default_blueprint = None
+            if how == "no_footer":
+                kw["write_footer"] = False
+            save(self, path, default_blueprint, **kw)
 
-    return _timed(empty)
+        rr.RecordingStream.save = patched  # type: ignore[method-assign]
+        try:
+            return _timed(Recorder(scenario, out).finish)
+        finally:
+            rr.RecordingStream.save = save  # type: ignore[method-assign]
+
+    times: dict[str, list[tuple[float, float]]] = {"whole": [], "no_blueprint": [], "no_footer": []}
+    for _ in range(repeats):
+        for how, ts in times.items():
+            ts.append(variant(how))
+    med = {how: (statistics.median(t[0] for t in ts), statistics.median(t[1] for t in ts)) for how, ts in times.items()}
+    return {
+        "fixed_ms": med["whole"][0] * 1e3,
+        "fixed_cpu_ms": med["whole"][1] * 1e3,
+        "blueprint_ms": (med["whole"][0] - med["no_blueprint"][0]) * 1e3,
+        "footer_ms": (med["whole"][0] - med["no_footer"][0]) * 1e3,
+    }
 
 
 def measure(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
@@ -138,13 +159,13 @@ def measure(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
         without.append(_timed(run_scenario, scenario))
         with_.append(_timed(recorded, scenario, out))
     size = out.stat().st_size
-    floors = [floor(scenario, tmp / "floor.rrd") for _ in range(repeats)]
+    cost = fixed(scenario, tmp / "fixed.rrd", repeats)
 
     def med(xs: list[tuple[float, float]], k: int) -> float:
         return statistics.median(x[k] for x in xs)
 
-    w, r, f = med(without, 0), med(with_, 0), med(floors, 0)
-    wc, rc, fc = med(without, 1), med(with_, 1), med(floors, 1)
+    w, r = med(without, 0), med(with_, 0)
+    wc, rc = med(without, 1), med(with_, 1)
     steps = run_scenario(scenario).steps
     return {
         "steps": steps,
@@ -152,14 +173,13 @@ def measure(scenario: Scenario, tmp: Path, repeats: int) -> dict[str, Any]:
         "with_ms": r * 1e3,
         "ratio": r / w,
         "added_ms": (r - w) * 1e3,
-        "floor_ms": f * 1e3,
-        "floor_ratio": (w + f) / w,
+        **cost,
+        "fixed_ratio": (w + cost["fixed_ms"] / 1e3) / w,
         # CPU time of this process: what the recording costs, less sensitive to other processes' load
         "without_cpu_ms": wc * 1e3,
         "with_cpu_ms": rc * 1e3,
         "cpu_ratio": rc / wc,
         "added_cpu_ms": (rc - wc) * 1e3,
-        "floor_cpu_ms": fc * 1e3,
         "file_kib": size / 1024,
         "repeats": repeats,
     }
@@ -218,8 +238,9 @@ def main() -> None:
                 f"{scenario.name} ({m['steps']} steps): without {m['without_ms']:.1f} ms, with {m['with_ms']:.1f} ms "
                 f"(medians of {args.repeats}), ratio {m['ratio']:.2f}x (+{m['added_ms']:.1f} ms); "
                 f"CPU {m['without_cpu_ms']:.1f} / {m['with_cpu_ms']:.1f} ms, {m['cpu_ratio']:.2f}x "
-                f"(+{m['added_cpu_ms']:.1f} ms); Rerun's floor {m['floor_ms']:.1f} ms, CPU {m['floor_cpu_ms']:.1f} ms "
-                f"(empty recording with the blueprint: best ratio {m['floor_ratio']:.2f}x); "
+                f"(+{m['added_cpu_ms']:.1f} ms); fixed cost {m['fixed_ms']:.1f} ms, CPU {m['fixed_cpu_ms']:.1f} ms "
+                f"(blueprint {m['blueprint_ms']:.1f} ms, footer {m['footer_ms']:.1f} ms; best ratio "
+                f"{m['fixed_ratio']:.2f}x); "
                 f"file {m['file_kib']:.0f} KiB"
             )
         if args.cli_repeats > 0:
@@ -234,6 +255,8 @@ def main() -> None:
     worst = max(m["ratio"] for m in runs.values())
     load = os.getloadavg()
     print(f"worst ratio {worst:.2f}x (target <= 1.5x); load average {load[0]:.2f} (before: {load_before[0]:.2f})")
+    if "six" in runs:
+        print(f"six lane changes: {runs['six']['ratio']:.2f}x (target <= 1.3x)")
     doc: dict[str, Any] = {"recording_ratio": worst}
     if args.cli_repeats > 0:
         doc["recording_ratio_cli"] = max(m["recording_ratio_cli"] for m in runs.values())

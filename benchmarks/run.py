@@ -73,7 +73,11 @@ by :func:`cavlc.core.qp.solve_group`).
 - :func:`scaling`: time per closed-loop step against ``Np`` (5, 10, 20, 40;
   ratios to ``Np = 10``) and time per lane change against the number of
   lane changes in a sequence (1, 2, 4, 6; ratios to 1).
-- :func:`recording_ratio`: ``benchmarks/recording.py``'s runs, worst ratio.
+- :func:`recording_ratio`: ``benchmarks/recording.py``'s runs, worst ratio
+  (target <= 1.5), the long run's (``recording_six_ratio``, six lane changes:
+  target <= 1.3), and the fixed cost of a recording in milliseconds
+  (``recording_fixed_ms``: a recorder that saw no step, as ``cavlc run``
+  writes it; of it ``recording_blueprint_ms`` and ``recording_footer_ms``).
 - :func:`fig7_full_seconds`: the full fig7 sweep, batched, with the default
   solver and with the fastest accurate backend (daqp:
   ``fig7_full_seconds_daqp``, how far that backend takes the full Figure 7
@@ -188,13 +192,15 @@ class Size:
     scaling_rounds: int
     scaling_seeds: int
     recording_repeats: int
-    recording_runs: int  # of benchmarks/recording.py's four (single, bilane, six, dense)
+    recording_runs: int  # the first so many of RECORDING_RUNS (single, six, bilane, dense)
     fig7_stride: int | None  # every k-th sample in process, extrapolated; None: the full sweep measured
     baseline_rounds: int  # --baseline: A B A B rounds per worker count
 
 
+#: benchmarks/recording.py's runs, the long one second (a size runs the first ``recording_runs``).
+RECORDING_RUNS = ("single", "six", "bilane", "dense")
 SIZES = {
-    "smoke": Size("smoke", 160, 8, 320, 40, 2, 1, 2, 1, 1, (1, 10), 3, 1, 0.2, "single", 0, 1, 1, 1, 1, 240, 1),
+    "smoke": Size("smoke", 160, 8, 320, 40, 2, 1, 2, 1, 1, (1, 10), 3, 1, 0.2, "single", 0, 1, 1, 1, 2, 240, 1),
     "quick": Size("quick", 10, 4, 40, 600, 7, 5, 4, 2, 2, (2, 20), 5, 2, 0.2, "bilane", 3, 1, 2, 3, 4, 48, 2),
     "full": Size("full", 1, 1, 10, 6000, 11, 10, 4, 2, 2, (10, 100), 5, 2, None, "bilane", 12, 3, 6, 15, 4, None, 2),
 }
@@ -1511,15 +1517,20 @@ def _recording_module() -> ModuleType:
     return _benchmark_module("recording")
 
 
-def recording_ratio(repeats: int, n_runs: int = 4) -> tuple[Figures, dict[str, Any]]:
-    """``benchmarks/recording.py``'s four runs (the first ``n_runs`` of them): the worst with/without ratio."""
+def recording_ratio(repeats: int, n_runs: int = len(RECORDING_RUNS)) -> tuple[Figures, dict[str, Any]]:
+    """``benchmarks/recording.py``'s runs (the first ``n_runs`` of ``RECORDING_RUNS``): the worst with/without
+    ratio (``recording_ratio``, target <= 1.5), each run's (``recording_<name>_ratio``; the long run's,
+    ``recording_six_ratio``, target <= 1.3), and the fixed cost of a recording [ms] (of the six lane
+    changes' recording when it is run: its blueprint is the largest): ``recording_fixed_ms``, of it
+    ``recording_blueprint_ms`` and ``recording_footer_ms``."""
     rec = _recording_module()
-    cases = [
-        load_scenario(SCENARIOS / "single.yaml"),
-        load_scenario(SCENARIOS / "bilane.yaml"),
-        rec.six_lane_changes(),
-        rec.dense(),
-    ][:n_runs]
+    make = {
+        "single": lambda: load_scenario(SCENARIOS / "single.yaml"),
+        "bilane": lambda: load_scenario(SCENARIOS / "bilane.yaml"),
+        "six": rec.six_lane_changes,
+        "dense": rec.dense,
+    }
+    cases = [make[name]() for name in RECORDING_RUNS[:n_runs]]
     runs: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         rec.recorded(cases[0], Path(tmp) / "warmup.rrd")  # imports rerun
@@ -1529,10 +1540,16 @@ def recording_ratio(repeats: int, n_runs: int = 4) -> tuple[Figures, dict[str, A
     fig = {"recording_ratio": float(runs[worst_name]["ratio"]), "recording_repeats": float(repeats)}
     for name, m in runs.items():
         fig[f"recording_{name}_ratio"] = float(m["ratio"])
+    cost = runs["six" if "six" in runs else worst_name]
+    for k in ("fixed", "blueprint", "footer"):
+        fig[f"recording_{k}_ms"] = float(cost[f"{k}_ms"])
+    six = f"; six lane changes {runs['six']['ratio']:.2f}x (target <= 1.3x)" if "six" in runs else ""
     print(
         f"recording (medians of {repeats}): "
         + ", ".join(f"{k} {m['ratio']:.2f}x" for k, m in runs.items())
-        + f"; worst {fig['recording_ratio']:.2f}x ({worst_name}; target <= 1.5x)"
+        + f"; worst {fig['recording_ratio']:.2f}x ({worst_name}; target <= 1.5x){six}; fixed cost "
+        + f"{fig['recording_fixed_ms']:.1f} ms (blueprint {fig['recording_blueprint_ms']:.1f} ms, "
+        + f"footer {fig['recording_footer_ms']:.1f} ms)"
     )
     return fig, runs
 
