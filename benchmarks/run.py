@@ -1294,7 +1294,9 @@ from cavlc.scenario import load_scenario
 args = json.loads(sys.argv[1])
 base = load_scenario(Path(args["scenario"]))
 if args["max_time_s"] is not None:
-    base = dataclasses.replace(base, timing=dataclasses.replace(base.timing, max_time_s=args["max_time_s"]))
+    # no wait either: a run cut before its wait ends is one the loader refuses (max_time > max_wait)
+    timing = dataclasses.replace(base.timing, max_time_s=args["max_time_s"], max_wait_s=0.0)
+    base = dataclasses.replace(base, timing=timing)
 values = {a.field: a.values[: args["values_per_axis"]] for a in base.sweep.axes}
 plan = plan_sweep(with_reduced_grid(base, values=values, samples=args["samples"]))
 t0 = time.perf_counter()

@@ -257,6 +257,24 @@ def _summary(path: str) -> str:
     return _summary_text(path, _summary_fields(_load(Path(path))))
 
 
+def _json_text(doc: Any) -> str:
+    """``doc`` as JSON that every reader takes: a number that is not finite (an infinite time to
+    collision, a NaN) is null, as JSON has neither (``json.dumps`` would write ``Infinity``)."""
+    import json
+    import math
+
+    def finite(x: Any) -> Any:
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {k: finite(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [finite(v) for v in x]
+        return x
+
+    return json.dumps(finite(doc), indent=2, allow_nan=False)
+
+
 def _diagnostic_dict(d: Diagnostic) -> dict[str, Any]:
     """A diagnostic as JSON: an override's (``--set``) has no line and column but names the override."""
     from cavlc.scenario.loader import OverrideDiagnostic
@@ -292,7 +310,6 @@ def validate(
 
     Exit code 0 when every file is valid, 2 otherwise.
     """
-    import json
 
     from cavlc.scenario.shipped import resolve
 
@@ -313,7 +330,7 @@ def validate(
         if not as_json:
             typer.echo(_summary_text(str(path), fields))
     if as_json:
-        typer.echo(json.dumps({"ok": not failed, "files": reports}, indent=2))
+        typer.echo(_json_text({"ok": not failed, "files": reports}))
     if failed:
         raise typer.Exit(EXIT_BAD_INPUT)
 
@@ -357,7 +374,6 @@ def run(
     Exit code 0 when the run completed and its safety check passed (a failed lane change is a result),
     1 when the safety check found a violation, 2 for bad input.
     """
-    import json
 
     from cavlc.outputs.tracefile import trace_format
     from cavlc.scenario.shipped import resolve
@@ -393,7 +409,7 @@ def run(
         columns = outcome.result.trace_columns()
         write_trace(trace, {k: v.tolist() for k, v in columns.items()}, trace_metadata(scenario))
     summary = outcome.summary()
-    typer.echo(json.dumps(summary, indent=2) if as_json else summary_table(summary))
+    typer.echo(_json_text(summary) if as_json else summary_table(summary))
     recorded = outcome.recording
     if recorded is not None:  # on stderr under --json, so that stdout stays JSON
         typer.echo(f"recording: {recorded} (view it with 'rerun {recorded}')", err=as_json)
@@ -435,7 +451,6 @@ def check(
 
     Exit code 0 when safe, 1 on a violation, 2 for a file that is not a trace.
     """
-    import json
 
     from cavlc.core.records import STATE_COLUMNS
     from cavlc.core.safety import check_trace
@@ -464,7 +479,7 @@ def check(
                 for v in report.violations
             ],
         }  # fmt: skip
-        typer.echo(json.dumps(doc, indent=2))
+        typer.echo(_json_text(doc))
     else:
         typer.echo(f"{trace}: {report.summary()}")
         for v in report.violations[:50]:
@@ -681,7 +696,6 @@ def calibrate(
 ) -> None:
     """Calibrate the headway time gap and the inactive input range to the paper's 100% and 0% feasibility."""
     import dataclasses
-    import json
 
     from cavlc.experiments.calibration import TARGET_0, TARGET_100
     from cavlc.experiments.calibration import calibrate as run_calibration
@@ -706,7 +720,7 @@ def calibrate(
     t, r = result.time_gap_s, result.inactive_range_mps2
     if as_json is not None:
         doc = {**dataclasses.asdict(result), "bracketed": result.bracketed, "misses": list(result.misses())}
-        atomic_write_bytes(as_json, json.dumps(doc, indent=2).encode())
+        atomic_write_bytes(as_json, _json_text(doc).encode())
     rates = (
         f"F100 = {result.f100_rate:.3f} (paper {TARGET_100}), F0 = {result.f0_rate:.3f} (paper {TARGET_0}); "
         f"{result.samples} samples x {result.cells} cells per evaluation"

@@ -307,17 +307,19 @@ def documents(draw: st.DrawFn) -> tuple[dict[str, Any], Meta]:
     return doc, meta
 
 
-#: Numeric fields a grid may sweep: path -> kind (None: a plain number), integer?
-AXES: dict[str, tuple[str | None, bool]] = {
-    "traffic.speed_mean": ("speed", False),
-    "traffic.speed_std": ("speed", False),
-    "safety.l1": ("length", False),
-    "limits.a_max_lane_change": ("acceleration", False),
-    "timing.max_wait": ("duration", False),
-    "weights.Q": (None, False),
-    "traffic.seed": (None, True),
-    "timing.prediction_horizon": (None, True),
-    "lane_changes.*.chdvs.FHDV?.speed": ("speed", False),
+#: Numeric fields a grid may sweep: path -> kind (None: a plain number), integer?, and the range of its
+#: values (SI) whose every cell is valid whatever else the document holds: the loader checks each grid
+#: value's run against the rules and the bounds (cavlc.scenario.checks.sweep_cell_problems), so a
+#: valid document's grid must stay inside them (a max_wait grid not on the step, a horizon at or below
+#: the control horizon, a std above 20 m/s: each a mistake the loader names).
+AXES: dict[str, tuple[str | None, bool, float, float]] = {
+    "traffic.speed_mean": ("speed", False, 0.5, 30.0),
+    "traffic.speed_std": ("speed", False, 0.5, 15.0),
+    "safety.l1": ("length", False, 0.5, 30.0),
+    "limits.a_max_lane_change": ("acceleration", False, 0.5, 15.0),
+    "weights.Q": (None, False, 0.5, 30.0),
+    "traffic.seed": (None, True, 1, 30),
+    "lane_changes.*.chdvs.FHDV?.speed": ("speed", False, 0.5, 30.0),
 }
 
 
@@ -333,19 +335,22 @@ def sweeps(draw: st.DrawFn, n_changes: int, profiles: list[str], meta: Meta) -> 
     if draw(st.booleans()):
         grid: dict[str, Any] = {}
         for name in draw(st.lists(st.sampled_from(sorted(AXES)), unique=True, min_size=1, max_size=3)):
-            kind, integer = AXES[name]
+            kind, integer, low, high = AXES[name]
 
             def value(x: float, kind: str | None = kind, integer: bool = integer) -> Any:
                 if integer:
                     return round(x)
                 return quantity(draw, kind, x) if kind else x
 
-            lo = draw(st.integers(1, 20)) if integer else draw(finite(0.5, 20.0))
-            hi = lo + (draw(st.integers(0, 10)) if integer else draw(finite(0.5, 10.0)))  # unit rounding: from < to
+            span = high - low
+            lo = draw(st.integers(int(low), int(low + span / 3))) if integer else draw(finite(low, low + span / 3))
+            more = draw(st.integers(0, int(span / 3))) if integer else draw(finite(0.5, span / 3))
+            hi = lo + more  # unit rounding: from < to
             shape = draw(st.sampled_from(["list", "step", "num"]))
             path: Path_ = ("sweep", "grid", name)
             if shape == "list":
-                values = [lo, *draw(st.lists(finite(0.5, 30.0) if not integer else st.integers(1, 30), max_size=3))]
+                extra = st.integers(int(low), int(high)) if integer else finite(low, high)
+                values = [lo, *draw(st.lists(extra, max_size=3))]
                 grid[name] = [value(v) for v in values]
                 if kind:
                     meta.loose_quantities[(*path, 0)] = kind

@@ -41,8 +41,10 @@ def one_clean_error(out: subprocess.CompletedProcess[str], *fragments: str) -> N
         (BASE + "cav: {speed: " + "9" * 400 + "}\n", ["cav.speed: expected an integer of at most 100 digits"]),
         (BASE + "description: a\x00b\n", ["4:15", "expected printable text, found the character U+0000"]),
         (BASE + "description: a\x07b\n", ["expected printable text, found the character U+0007"]),
+        (BASE + 'description: "\\ud800 x"\n', ["description: expected printable text, found the character U+D800"]),
+        (BASE + 'description: "a\\0b"\n', ["found the character U+0000 (from an escape)"]),
     ],
-    ids=["1e400", "1e999", "length-1e400", "5000-digits", "speed-400-digits", "nul", "bell"],
+    ids=["1e400", "1e999", "length-1e400", "5000-digits", "speed-400-digits", "nul", "bell", "surrogate", "nul-escape"],
 )
 def test_scenario_text_the_model_cannot_read_is_one_line(tmp_path: Path, text: str, fragments: list[str]) -> None:
     f = tmp_path / "bad.yaml"
@@ -200,3 +202,10 @@ def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path: 
     atomic_write_bytes(target, b"whole")
     assert target.read_bytes() == b"whole"
     assert not stale.exists() and other.exists()
+
+
+def test_json_output_is_json_whatever_the_numbers() -> None:
+    """``--json`` wrote ``Infinity`` for a number that is not finite, which is not JSON."""
+    out = cli("run", "single", "--no-record", "--json")
+    assert out.returncode == 0, out.stderr
+    json.loads(out.stdout, parse_constant=lambda name: pytest.fail(f"{name} in --json output"))

@@ -83,7 +83,7 @@ sweep:
   seed: 9
   grid:
     traffic.speed_mean: [50 mph, 60 mph]
-    timing.prediction_horizon: {from: 5, to: 9, num: 3}
+    timing.prediction_horizon: {from: 7, to: 11, num: 3}  # every value above control_horizon (6)
   variants:
     - name: a
       set: {lane_changes.*.chdvs.*.cooperation: polite, traffic.seed: 4, controller.abort_on_infeasible: true}
@@ -95,7 +95,7 @@ sweep:
     assert first.solver.options_dict() == {"eps_abs": 1e-6, "max_iter": 4000, "polish": True}
     assert first.profile("inactive").a_max_mps2 == 1.0
     assert first.profile("inactive").velocity == "soft"  # the rest of the builtin kept
-    assert first.sweep is not None and first.sweep.axes[1].values == (5.0, 7.0, 9.0)
+    assert first.sweep is not None and first.sweep.axes[1].values == (7.0, 9.0, 11.0)
     document = to_document(first)
     assert not list(validator().iter_errors(document))
     assert reload(document, "everything.yaml") == first

@@ -155,12 +155,35 @@ def plan_sweep(scenario: Scenario) -> SweepPlan:
             "found a single scenario; run it with 'cavlc run'"
         )
     sw = scenario.sweep
+    _check_runs(scenario)
     return SweepPlan(
         base=scenario,
         sweep=sw,
         axis_fields=tuple(a.field for a in sw.axes),
         shape=tuple(len(a.values) for a in sw.axes),
     )
+
+
+def _check_runs(scenario: Scenario) -> None:
+    """Every run of the sweep must be one the loader would accept (a sweep built in Python, from
+    ``with_reduced_grid`` or ``dataclasses.replace``, has not been through it): the rules and the bounds,
+    of the base, of each variant and of each grid value (:func:`cavlc.scenario.checks.sweep_cell_problems`),
+    and the size of the sweep; :class:`SweepError` names the first problems."""
+    from cavlc.scenario.bounds import size_problems
+    from cavlc.scenario.checks import cell_problems, sweep_cell_problems
+    from cavlc.scenario.yamlsource import display_path
+
+    problems = [f"{field}: expected {expected}, found {found}" for field, expected, found in cell_problems(scenario)]
+    problems += [
+        f"{display_path(p)}: expected {e}, found {f}" for p, e, f in size_problems(scenario) if p == ("sweep",)
+    ]
+    problems += [
+        f"{display_path(where)}: expected {expected}, found {found}" + (f" ({what})" if what else "")
+        for where, expected, found, what in sweep_cell_problems(scenario)
+    ]
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise SweepError(f"sweep {scenario.name!r}: runs the model cannot run: {'; '.join(problems[:3])}{more}")
 
 
 def sample_scenario(plan: SweepPlan, spec: SampleSpec) -> Scenario:

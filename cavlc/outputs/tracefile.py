@@ -189,8 +189,15 @@ def read_trace(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
         raise TraceFileError(f"{path}: expected a readable trace file, found {exc.strerror or exc}") from None
 
 
+#: Largest trace file read [bytes]: a trace of the largest run (1,000,000 rows) is about 150 MB as CSV.
+MAX_TRACE_BYTES = 512 * 1024 * 1024
+
+
 def _read_csv(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
-    raw = Path(path).read_bytes()
+    with open(path, "rb") as file:
+        raw = file.read(MAX_TRACE_BYTES + 1)  # the limit applies while reading
+    if len(raw) > MAX_TRACE_BYTES:
+        raise TraceFileError(f"{path}: expected a trace of at most {MAX_TRACE_BYTES} bytes, found more")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -234,6 +241,8 @@ def _read_csv(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
 def _read_parquet(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
     import pyarrow.parquet as pq
 
+    if Path(path).stat().st_size > MAX_TRACE_BYTES:
+        raise TraceFileError(f"{path}: expected a trace of at most {MAX_TRACE_BYTES} bytes, found more")
     try:
         table = pq.read_table(path)
     except Exception as exc:  # pyarrow raises several types for a bad file

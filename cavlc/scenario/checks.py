@@ -13,7 +13,8 @@ from typing import Any
 
 from cavlc.core import config
 from cavlc.errors import Diagnostic
-from cavlc.scenario.fields import set_path
+from cavlc.scenario.bounds import bound_problems, size_problems
+from cavlc.scenario.fields import FieldValueError, set_path
 from cavlc.scenario.schema import did_you_mean
 from cavlc.scenario.yamlsource import Path_, Source, display_path
 
@@ -22,8 +23,8 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
     """Checks that the schema cannot express; every problem is returned."""
     out: list[Diagnostic] = []
 
-    def bad(path: Path_, expected: str, found: str, hint: str = "", *, key: bool = False) -> None:
-        out.append(source.diagnostic(path, expected, found, hint=hint, key=key))
+    def bad(path: Path_, expected: str, found: str, hint: str = "", *, key: bool = False, written: bool = True) -> None:
+        out.append(source.diagnostic(path, expected, found, hint=hint, key=key, written=written))
 
     def positive(path: Path_, value: float, unit: str) -> None:
         if not value > 0:
@@ -137,8 +138,54 @@ def check_semantics(s: config.Scenario, source: Source) -> list[Diagnostic]:
         if value < 0:
             bad(("controller", key), "a value >= 0", f"{value:g}{unit}")
     _check_vehicles(s, bad)
+    reported = {d.path for d in out}
+    for path, expected, found in [*bound_problems(s), *size_problems(s)]:
+        if display_path(path) not in reported:  # one message a field: the rule above, or its bound
+            bad(path, expected, found)
     if s.sweep is not None:
         _check_sweep(s, source, bad)
+    return out
+
+
+def cell_problems(s: config.Scenario) -> list[tuple[str, str, str]]:
+    """``(field, expected, found)`` of every problem of one run of ``s`` (its sweep section left out): the
+    semantic rules and the bounds, as :func:`check_semantics` finds them."""
+    alone = dataclasses.replace(s, sweep=None)
+    return [(d.path, d.expected, d.found) for d in check_semantics(alone, Source(file="", data={}))]
+
+
+def sweep_cell_problems(s: config.Scenario) -> list[tuple[Path_, str, str, str]]:
+    """``(where, expected, found, what)`` of each variant, and each grid value under each variant, that makes
+    a run of the sweep ``s`` invalid where the base is not: ``where`` is the variant's ``set`` or the grid
+    value, ``what`` names the field, the variant and the value. Grid axes are taken one at a time (each
+    value with the other axes at their first), so the checks grow with the sum of the axes' lengths, not
+    their product."""
+    assert s.sweep is not None
+    sw = s.sweep
+    base = set(cell_problems(s))
+    out: list[tuple[Path_, str, str, str]] = []
+    variants: list[tuple[int, config.Variant | None]] = [*enumerate(sw.variants)] or [(0, None)]
+    for i, variant in variants:
+        v = s
+        for o in variant.overrides if variant is not None else ():
+            try:
+                v, _ = set_path(v, o.path, o.value)
+            except FieldValueError as exc:
+                out.append((("sweep", "variants", i, "set", o.path), "a value the field holds", str(exc), ""))
+        named = f"in variant {variant.name!r}" if variant is not None else ""
+        own = set(cell_problems(v)) - base
+        for field, expected, found in sorted(own):
+            out.append((("sweep", "variants", i, "set"), expected, found, f"{field} {named}".strip()))
+        for axis in sw.axes:
+            for j, value in enumerate(axis.values):
+                try:
+                    cell, _ = set_path(v, axis.field, value)
+                except FieldValueError as exc:
+                    out.append((("sweep", "grid", axis.field, j), "a value the field holds", str(exc), ""))
+                    continue
+                for field, expected, found in sorted(set(cell_problems(cell)) - base - own):
+                    what = f"{field}, with {axis.field} = {value:g}" + (f", {named}" if named else "")
+                    out.append((("sweep", "grid", axis.field, j), expected, found, what))
     return out
 
 
@@ -236,6 +283,8 @@ def _check_sweep(s: config.Scenario, source: Source, bad: Any) -> None:
                 "it matches nothing",
                 key=True,
             )
+    for where, expected, found, what in sweep_cell_problems(s):
+        bad(where, expected, found, what, written=False)  # the value found is of another field than ``where``
 
 
 # --------------------------------------------------------------------------- dumping

@@ -169,7 +169,9 @@ class _OverriddenSource(Source):
 
     overrides: tuple[_Applied, ...] = ()
 
-    def diagnostic(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> Diagnostic:
+    def diagnostic(
+        self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "", written: bool = True
+    ) -> Diagnostic:
         at = tuple(path)
         for o in reversed(self.overrides):
             if at[: len(o.root)] == o.root:
@@ -179,12 +181,12 @@ class _OverriddenSource(Source):
                     0,
                     display_path(at),
                     expected,
-                    self.as_written(at, found),
+                    self.as_written(at, found) if written else found,
                     hint,
                     override=o.text,
                     target=display_path(o.path),
                 )
-        return super().diagnostic(path, expected, found, key=key, hint=hint)
+        return super().diagnostic(path, expected, found, key=key, hint=hint, written=written)
 
 
 class _OverridePathError(Exception):

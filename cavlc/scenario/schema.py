@@ -142,6 +142,11 @@ def _translate(source: Source, error: Any) -> list[Diagnostic]:
     if kind in ("type", "anyOf", "oneOf", "pattern"):
         return [source.diagnostic(path, _expected_of(sub), _found(value))]
     if kind in ("minimum", "exclusiveMinimum", "maximum", "exclusiveMaximum"):
+        stated = _resolve(sub).get("x-cavlc-bounds") if isinstance(sub, dict) else None
+        if stated is not None and kind in ("minimum", "maximum"):  # the field's physical bounds, as the loader says
+            unit = f" {stated['unit']}" if "unit" in stated else ""
+            expected = f"a value from {stated['min']:g} to {stated['max']:g}{unit}"
+            return [source.diagnostic(path, expected, _found(value))]
         op = {"minimum": ">=", "exclusiveMinimum": ">", "maximum": "<=", "exclusiveMaximum": "<"}[kind]
         return [source.diagnostic(path, f"a value {op} {error.validator_value}", _found(value))]
     if kind == "minItems":

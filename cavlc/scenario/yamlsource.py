@@ -162,9 +162,13 @@ class Source:
             return f"{raw.strip()} ({found})"
         return found
 
-    def diagnostic(self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "") -> Diagnostic:
+    def diagnostic(
+        self, path: Path_, expected: str, found: str, *, key: bool = False, hint: str = "", written: bool = True
+    ) -> Diagnostic:
+        """A problem at ``path``; ``written``: ``found`` is the value at ``path``, shown as written too."""
         line, column = self.where(path, key=key)
-        return Diagnostic(self.file, line, column, display_path(path), expected, self.as_written(path, found), hint)
+        shown = self.as_written(path, found) if written else found
+        return Diagnostic(self.file, line, column, display_path(path), expected, shown, hint)
 
 
 def read_source(path: str | Path) -> Source:
@@ -368,6 +372,10 @@ class _Builder:
     def _scalar(self, node: yaml.ScalarNode, path: Path_) -> Any:
         tag, value = node.tag, node.value
         if node.style in ("'", '"', "|", ">") or tag == _TAG + "str":
+            bad = _NON_PRINTABLE.search(value)  # an escape ("\ud800", "\0") makes what the text check cannot see
+            if bad is not None:
+                self._error(node, path, "printable text", f"the character U+{ord(bad.group()):04X} (from an escape)")
+                return ""
             return value
         if tag == _TAG + "null":
             return None
