@@ -10,8 +10,9 @@ and ``bilane`` in dense traffic, 0.3 s time gaps, so the TCAV waits) it
 times, in one process and after a warm-up of each (so Rerun's import, about
 half a second once per process, is not counted), ``run_scenario`` alone and
 ``run_scenario`` with a :class:`cavlc.outputs.recording.Recorder` plus
-``Recorder.finish`` (columns sent, file flushed, footer written, renamed:
-everything a user of ``cavlc run`` waits for), alternating the two so that a
+``Recorder.finish`` (the recording encoded in memory with its footer, then
+written, fsynced and renamed: everything a user of ``cavlc run`` waits for),
+alternating the two so that a
 change of load (the machine may be shared) hits both alike, and prints the
 medians and their ratio, and the time added in milliseconds. Targets: ratio
 <= 1.5, and <= 1.3 on the long run (``six``, as users of long runs feel it).
@@ -21,12 +22,12 @@ of a 10 ms run moves with the others' load, the CPU time much less.
 
 It also prints the fixed cost of a recording for each run, what it pays
 whatever the run's length: ``Recorder.finish`` of a recorder that saw no step
-(stream, ``save`` with the embedded blueprint, recording name and provenance,
-the document and the legend, the road's markings, ``disconnect`` with the
-footer, rename); ``(without + fixed) / without`` is the best ratio a recording
-could reach. Of it, the blueprint (the same without ``default_blueprint``) and
-the footer (the same with ``write_footer=False``), each the difference of the
-medians, the three alternated.
+(stream, the blueprint, recording name and provenance, the document and the
+legend, the road's markings, ``disconnect`` with the footer, the file's
+write); ``(without + fixed) / without`` is the best ratio a recording could
+reach. Of it, the blueprint (the same with ``send_blueprint`` a no-op) and
+the file's write (``atomic_write_bytes`` a no-op: the write, its fsyncs and
+the rename), each the difference of the medians, the three alternated.
 
 It then times the same runs end to end, as users meet them: ``cavlc run
 SCENARIO --out x.rrd`` against ``cavlc run SCENARIO --no-record``, each a
@@ -48,8 +49,7 @@ import argparse
 import json
 import os
 
-# Rerun's own log: without it, every recording written without its footer (the fixed cost's split)
-# warns on stderr that its file has no manifest, which is the point of that measurement
+# Rerun's own log, errors only (it may warn about the benchmark's patched streams)
 os.environ.setdefault("RUST_LOG", "error")
 import statistics
 import subprocess
@@ -118,26 +118,28 @@ def recorded(scenario: Scenario, out: Path) -> float:
 
 def fixed(scenario: Scenario, out: Path, repeats: int) -> dict[str, float]:
     """The fixed cost of a recording: ``Recorder.finish`` of a recorder that saw no step, whole, without
-    the blueprint and without the footer (alternated, medians of ``repeats``) [ms, wall clock and CPU]."""
+    the blueprint (``send_blueprint`` a no-op) and without the file's write (``atomic_write_bytes``, the
+    write, its fsyncs and the rename, a no-op) (alternated, medians of ``repeats``) [ms, wall clock and
+    CPU]. The recording is encoded in memory, footer included, then written as every output is."""
     import rerun as rr
 
-    save = rr.RecordingStream.save
+    import cavlc.outputs.recording as recording
+
+    send_blueprint = rr.RecordingStream.send_blueprint
+    write = recording.atomic_write_bytes
 
     def variant(how: str) -> tuple[float, float]:
-        def patched(self: Any, path: Any, default_blueprint: Any = None, **kw: Any) -> None:
-            if how == "no_blueprint":
-                default_blueprint = None
-            if how == "no_footer":
-                kw["write_footer"] = False
-            save(self, path, default_blueprint, **kw)
-
-        rr.RecordingStream.save = patched  # type: ignore[method-assign]
+        if how == "no_blueprint":
+            rr.RecordingStream.send_blueprint = lambda self, *a, **k: None  # type: ignore[method-assign]
+        if how == "no_write":
+            recording.atomic_write_bytes = lambda path, data: None
         try:
             return _timed(Recorder(scenario, out).finish)
         finally:
-            rr.RecordingStream.save = save  # type: ignore[method-assign]
+            rr.RecordingStream.send_blueprint = send_blueprint  # type: ignore[method-assign]
+            recording.atomic_write_bytes = write
 
-    times: dict[str, list[tuple[float, float]]] = {"whole": [], "no_blueprint": [], "no_footer": []}
+    times: dict[str, list[tuple[float, float]]] = {"whole": [], "no_blueprint": [], "no_write": []}
     for _ in range(repeats):
         for how, ts in times.items():
             ts.append(variant(how))
@@ -146,7 +148,7 @@ def fixed(scenario: Scenario, out: Path, repeats: int) -> dict[str, float]:
         "fixed_ms": med["whole"][0] * 1e3,
         "fixed_cpu_ms": med["whole"][1] * 1e3,
         "blueprint_ms": (med["whole"][0] - med["no_blueprint"][0]) * 1e3,
-        "footer_ms": (med["whole"][0] - med["no_footer"][0]) * 1e3,
+        "write_ms": (med["whole"][0] - med["no_write"][0]) * 1e3,
     }
 
 
@@ -239,7 +241,7 @@ def main() -> None:
                 f"(medians of {args.repeats}), ratio {m['ratio']:.2f}x (+{m['added_ms']:.1f} ms); "
                 f"CPU {m['without_cpu_ms']:.1f} / {m['with_cpu_ms']:.1f} ms, {m['cpu_ratio']:.2f}x "
                 f"(+{m['added_cpu_ms']:.1f} ms); fixed cost {m['fixed_ms']:.1f} ms, CPU {m['fixed_cpu_ms']:.1f} ms "
-                f"(blueprint {m['blueprint_ms']:.1f} ms, footer {m['footer_ms']:.1f} ms; best ratio "
+                f"(blueprint {m['blueprint_ms']:.1f} ms, file write {m['write_ms']:.1f} ms; best ratio "
                 f"{m['fixed_ratio']:.2f}x); "
                 f"file {m['file_kib']:.0f} KiB"
             )

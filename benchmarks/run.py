@@ -77,7 +77,8 @@ by :func:`cavlc.core.qp.solve_group`).
   (target <= 1.5), the long run's (``recording_six_ratio``, six lane changes:
   target <= 1.3), and the fixed cost of a recording in milliseconds
   (``recording_fixed_ms``: a recorder that saw no step, as ``cavlc run``
-  writes it; of it ``recording_blueprint_ms`` and ``recording_footer_ms``).
+  writes it; of it ``recording_blueprint_ms`` and ``recording_write_ms``, the file's write with its
+  fsyncs and rename).
 - :func:`fig7_full_seconds`: the full fig7 sweep, batched, with the default
   solver and with the fastest accurate backend (daqp:
   ``fig7_full_seconds_daqp``, how far that backend takes the full Figure 7
@@ -1524,7 +1525,7 @@ def recording_ratio(repeats: int, n_runs: int = len(RECORDING_RUNS)) -> tuple[Fi
     ratio (``recording_ratio``, target <= 1.5), each run's (``recording_<name>_ratio``; the long run's,
     ``recording_six_ratio``, target <= 1.3), and the fixed cost of a recording [ms] (of the six lane
     changes' recording when it is run: its blueprint is the largest): ``recording_fixed_ms``, of it
-    ``recording_blueprint_ms`` and ``recording_footer_ms``."""
+    ``recording_blueprint_ms`` and ``recording_write_ms``."""
     rec = _recording_module()
     make = {
         "single": lambda: load_scenario(SCENARIOS / "single.yaml"),
@@ -1543,7 +1544,7 @@ def recording_ratio(repeats: int, n_runs: int = len(RECORDING_RUNS)) -> tuple[Fi
     for name, m in runs.items():
         fig[f"recording_{name}_ratio"] = float(m["ratio"])
     cost = runs["six" if "six" in runs else worst_name]
-    for k in ("fixed", "blueprint", "footer"):
+    for k in ("fixed", "blueprint", "write"):
         fig[f"recording_{k}_ms"] = float(cost[f"{k}_ms"])
     six = f"; six lane changes {runs['six']['ratio']:.2f}x (target <= 1.3x)" if "six" in runs else ""
     print(
@@ -1551,7 +1552,7 @@ def recording_ratio(repeats: int, n_runs: int = len(RECORDING_RUNS)) -> tuple[Fi
         + ", ".join(f"{k} {m['ratio']:.2f}x" for k, m in runs.items())
         + f"; worst {fig['recording_ratio']:.2f}x ({worst_name}; target <= 1.5x){six}; fixed cost "
         + f"{fig['recording_fixed_ms']:.1f} ms (blueprint {fig['recording_blueprint_ms']:.1f} ms, "
-        + f"footer {fig['recording_footer_ms']:.1f} ms)"
+        + f"file write {fig['recording_write_ms']:.1f} ms)"
     )
     return fig, runs
 

@@ -191,6 +191,26 @@ def test_a_full_disk_is_exit_3_and_leaves_nothing(tmp_path: Path) -> None:
     assert list(target.parent.iterdir()) == []  # no trace, no temporary file
 
 
+def test_a_recording_on_a_full_disk_is_exit_3_and_leaves_nothing(tmp_path: Path) -> None:
+    """Rerun's file sink, on a full disk, logged an error and hung in ``disconnect`` (or renamed a
+    truncated file into place): the recording is now made in memory and written as every output is."""
+    import resource
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
+
+    target = tmp_path / "rec" / "r.rrd"
+    out = subprocess.run(
+        [sys.executable, "-m", "cavlc", "run", "bilane", "--out", str(target)],
+        capture_output=True, text=True, cwd=ROOT, timeout=120, preexec_fn=small_files,
+    )  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        f"error: {target}: cannot write the recording: the machine failed: File too large"
+    )
+    assert list(target.parent.iterdir()) == []
+
+
 def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path: Path) -> None:
     from cavlc.outputs.tracefile import atomic_write_bytes
 

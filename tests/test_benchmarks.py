@@ -87,6 +87,10 @@ EXPECTED = (
     "lane_change_time_6_over_1",
     # recording
     "recording_ratio",
+    "recording_six_ratio",
+    "recording_fixed_ms",
+    "recording_blueprint_ms",
+    "recording_write_ms",
     # fig7
     "fig7_full_seconds",
     "fig7_full_seconds_1_core",
@@ -221,7 +225,10 @@ def test_process_figures_are_consistent(smoke: dict[str, Any]) -> None:
         assert 0 < f[name] < 10, (name, f[name])
     # A recorded run does the run and then writes the recording: it cannot take much less than the run
     # alone (0.5: the noise of single runs of a few tens of milliseconds).
-    assert f["recording_ratio"] >= 0.5
+    assert f["recording_ratio"] >= 0.5 and f["recording_six_ratio"] >= 0.5
+    # the fixed cost is a cost, and its parts are parts of it (medians of alternated runs: a little noise)
+    assert f["recording_fixed_ms"] > 0
+    assert f["recording_blueprint_ms"] < f["recording_fixed_ms"] and f["recording_write_ms"] < f["recording_fixed_ms"]
     # time per step and per lane change are positive; a sequence of n lane changes (one seed in the smoke
     # run) attempts 1..n of them (a failed one ends it)
     for n in (5, 20, 40):

@@ -726,7 +726,8 @@ def test_a_failing_write_leaves_no_file(tmp_path: Path, monkeypatch: pytest.Monk
     result = run_scenario(scenario, recorder)
     with pytest.raises(RuntimeError, match="disk on fire"):
         recorder.finish(result)
-    assert list((tmp_path / "out").iterdir()) == []  # neither the target nor the temporary file
+    out = tmp_path / "out"
+    assert not out.exists() or list(out.iterdir()) == []  # neither the target nor a temporary file
 
 
 def test_an_unwritable_target_is_a_recording_error(tmp_path: Path) -> None:
@@ -786,15 +787,21 @@ def test_a_killed_run_leaves_no_file_at_the_target(tmp_path: Path, where: str) -
         line = proc.stdout.readline()
         assert line.strip() == "WRITING", proc.stderr.read() if proc.stderr else ""
         parts = list(tmp_path.glob(".killed.rrd.*.part"))
-        assert len(parts) == 1 and parts[0].stat().st_size > 0  # it had started writing
+        if where == "mid_write":  # the recording is made in memory: nothing is on disk while Rerun encodes
+            assert parts == []
+        else:  # written whole beside the target, not yet renamed
+            assert len(parts) == 1 and parts[0].stat().st_size > 0
+            assert rerun_cli("rrd", "verify", str(parts[0])).returncode == 0
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
     time.sleep(0.1)
     assert not target.exists()
-    if where == "mid_write":  # what the rename protects from: a file without its footer
-        assert rerun_cli("rrd", "verify", str(parts[0])).returncode != 0
+    scenario = load_scenario(SINGLE)  # the next recording to the same target removes what the kill left
+    recorder = Recorder(scenario, target)
+    recorder.finish(run_scenario(scenario, recorder))
+    assert target.exists() and list(tmp_path.glob(".killed.rrd.*")) == []
 
 
 # ---- the command line -------------------------------------------------------------------------------

@@ -35,7 +35,6 @@ import shlex
 import shutil
 import subprocess
 import sys
-import tempfile
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -47,9 +46,9 @@ from numpy.typing import NDArray
 
 from cavlc.core.config import ROLES, Scenario
 from cavlc.core.records import Event, RunResult, StepRecord, VehicleRow
-from cavlc.errors import CavlcError
+from cavlc.errors import EXIT_BAD_INPUT, CavlcError, OutputError
 from cavlc.outputs.summary import run_provenance
-from cavlc.outputs.tracefile import publish
+from cavlc.outputs.tracefile import atomic_write_bytes
 from cavlc.provenance import markdown_code
 
 if TYPE_CHECKING:
@@ -161,8 +160,19 @@ _DASH_M = 3.0  # lane-marking dash [m]
 _DASH_PERIOD_M = 12.0  # dash + gap [m]
 
 
+#: An .rrd stream starts with Rerun's magic and ends with its footer's (then the footer's 4-byte version):
+#: Rerun 0.41 writes both, and ``rerun rrd verify`` rejects a stream without the footer.
+RRD_MAGIC = b"RRF2"
+RRD_FOOTER = b"RRF2FOOT"
+
+
 class RecordingError(CavlcError):
-    """A recording that could not be written (the CLI prints it and exits 2)."""
+    """A recording that could not be written (the CLI prints it and exits with ``exit_code``: 2 for a bad
+    path, 3 for the machine's failure)."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_BAD_INPUT) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 @dataclass(frozen=True)
@@ -679,38 +689,45 @@ class Recorder:
         rec = self.recorded(result)
         bounds = self.bounds(rec)
         target = self.path
+        data = self._encode(rec, bounds)
         try:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-            os.close(fd)
-        except OSError as exc:
-            raise RecordingError(f"{target}: cannot write the recording there ({exc.strerror or exc})") from None
-        tmp = Path(tmp_name)
-        try:
-            self._write(tmp, rec, bounds)
-            publish(tmp, target)  # only a complete file (footer written, stream closed) gets the target's name
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise RecordingError(f"{target}: cannot write the recording ({exc.strerror or exc})") from None
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+            atomic_write_bytes(target, data)  # whole, fsynced, renamed; nothing under the name on a failure
+        except OutputError as exc:
+            raise RecordingError(
+                str(exc).replace(": error: ", ": cannot write the recording: "), exc.exit_code
+            ) from None
         return target
 
-    def _write(self, path: Path, rec: Recorded, bounds: ViewBounds) -> None:
+    def _encode(self, rec: Recorded, bounds: ViewBounds) -> bytes:
+        """The recording as .rrd bytes, made in memory (Rerun's binary stream) and checked: a file sink
+        writes from Rerun's own thread, which on a full disk logs an error and hangs in ``disconnect``,
+        and the file was renamed into place truncated; here cavlc writes the bytes itself, and a stream
+        that does not end with Rerun's end-of-stream footer is an error, not a recording."""
         import rerun as rr
 
         stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
         stream.set_log_time_enabled(False)
-        stream.save(
-            path,
-            default_blueprint=blueprint(
+        sink = rr.binary_stream(stream)
+        stream.send_blueprint(
+            blueprint(
                 bounds,
                 timings=self.timings,
                 lane_changes=len(self.scenario.lane_changes),
                 ttc_s=self.scenario.safety_measures.ttc_s,
             ),
+            make_active=True,
+            make_default=True,
         )
+        self._log(stream, rec, bounds)
+        stream.disconnect()
+        data = sink.read(flush=True) or b""
+        if not (data.startswith(RRD_MAGIC) and data[-12:-4] == RRD_FOOTER):
+            raise RecordingError(f"{self.path}: Rerun's stream is not a whole .rrd ({len(data)} bytes, no footer)")
+        return data
+
+    def _log(self, stream: Any, rec: Recorded, bounds: ViewBounds) -> None:
+        import rerun as rr
+
         stream.send_recording_name(self.scenario.name)
         prov = run_provenance(self.scenario)
         stream.send_property(PROVENANCE_PROPERTY, rr.AnyValues(**property_values(prov)))
@@ -727,7 +744,6 @@ class Recorder:
         if rec.frames:
             steps.send(stream)
         _log_events(stream, self._events)
-        stream.disconnect()  # flushes, writes the footer and closes the file
 
     def bounds(self, rec: Recorded) -> ViewBounds:
         """Frames of the road views: every vehicle's position over the run, plus room for the circles."""
