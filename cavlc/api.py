@@ -212,7 +212,9 @@ def sweep(
             figures=figures,
         )
     except SweepError as exc:
-        raise CavlcError(f"{scenario.name}: {exc}") from None
+        error = CavlcError(f"{scenario.name}: {exc}")
+        error.exit_code = exc.exit_code  # 3 for a cluster that failed
+        raise error from None
     return read_results(directory)
 
 

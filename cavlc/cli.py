@@ -606,7 +606,7 @@ def _sweep_errors(out: Path | None = None, where: Path | None = None) -> Iterato
                 yield
             except SweepError as exc:
                 typer.echo(f"{where}: error: {exc}" if where else f"error: {exc}", err=True)
-                raise typer.Exit(EXIT_BAD_INPUT) from None
+                raise typer.Exit(exc.exit_code) from None
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated: 143)
         if out is None:
             raise

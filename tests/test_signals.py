@@ -5,6 +5,7 @@ server and the resource tracker end by themselves."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -102,3 +103,49 @@ def test_after_a_sigkill_no_process_of_the_sweep_is_left(tmp_path: Path) -> None
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
     assert gone_within(proc.pid, 10) == []
+
+
+def test_a_dask_cluster_that_dies_mid_sweep_is_one_line_and_the_parts_resume(tmp_path: Path) -> None:
+    """The scheduler killed after the first part: exit 3 (the machine's failure), one line, the finished
+    parts kept; a local --resume completes them (distributed's FutureCancelledError was a traceback)."""
+    import socket
+
+    pytest.importorskip("distributed")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    bin_dir = Path(sys.executable).parent
+    address = f"tcp://127.0.0.1:{port}"
+    scheduler = subprocess.Popen(
+        [str(bin_dir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    worker = subprocess.Popen(
+        [str(bin_dir / "dask"), "worker", address, "--nthreads", "1", "--no-dashboard"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    out = tmp_path / "sweep"
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cavlc", "sweep", "fig10_location", "--set", "sweep.samples=2",
+             "--scheduler", address, "--out", str(out)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        wait_for_parts(out, proc, timeout=120)
+        os.killpg(scheduler.pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        for p in (scheduler, worker):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=30)
+    assert proc.returncode == 3, err
+    assert "Traceback" not in err
+    assert f"the Dask cluster at {address} failed" in err and "run again with --resume" in err
+    assert list((out / "parts").glob("part-*.parquet"))
+    resumed = subprocess.run(
+        [sys.executable, "-m", "cavlc", *SWEEP, "--out", str(out), "--resume"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    assert pq.read_table(out / "results.parquet").num_rows == 256

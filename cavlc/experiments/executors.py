@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cavlc.core.loop import DEFAULT_WIDTH
-from cavlc.errors import terminate_as_interrupt
+from cavlc.errors import EXIT_MACHINE, terminate_as_interrupt
 from cavlc.experiments.plan import SampleSpec, SweepError, SweepPlan
 from cavlc.experiments.results import ResultsDir, missing
 from cavlc.experiments.worker import Row, init_process, run_batch, run_batch_in_process
@@ -365,6 +365,12 @@ def _dask_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], address: str
         raise SweepError(
             'expected dask[distributed] to be installed for --scheduler, found it missing: pip install "cavlc[cluster]"'
         ) from None
+    import logging
+
+    # distributed logs a lost scheduler as an ERROR with its traceback, beside the exception cavlc turns
+    # into one line: its own messages are left to the exception
+    for name in ["distributed", *(n for n in logging.root.manager.loggerDict if n.startswith("distributed."))]:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
     try:
         dd: Any = distributed  # untyped library
         client = dd.Client(address, timeout=10, set_as_default=False)
@@ -389,6 +395,14 @@ def _dask_run(plan: SweepPlan, batches: Sequence[list[SampleSpec]], address: str
                     f"Dask workers died running a batch ({exc}); the finished parts are kept: "
                     "run again with --resume to complete the sweep"
                 ) from None
+            except Exception as exc:  # the cluster, not a sample (run_batch turns a sample's error into a row)
+                said = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                failure = SweepError(
+                    f"the Dask cluster at {address} failed ({type(exc).__name__}: {said}); the finished parts "
+                    "are kept: run again with --resume to complete the sweep"
+                )
+                failure.exit_code = EXIT_MACHINE  # the machine's failure, not the input's
+                raise failure from None
             fut.release()
             if queue:
                 futures.add(client.submit(run_batch, remote_plan, batches[queue.pop(0)], pure=False))
