@@ -229,3 +229,23 @@ def test_json_output_is_json_whatever_the_numbers() -> None:
     out = cli("run", "single", "--no-record", "--json")
     assert out.returncode == 0, out.stderr
     json.loads(out.stdout, parse_constant=lambda name: pytest.fail(f"{name} in --json output"))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["sweep", "fig10_location", "--set", "sweep.samples=1", "--out", "{blocker}"],
+        ["scenarios", "--copy", "{blocker}/copies"],
+        ["run", "single", "--out", "{blocker}/r.rrd"],
+        ["run", "single", "--no-record", "--trace", "{blocker}/t.parquet"],
+    ],
+    ids=["sweep-out", "scenarios-copy", "run-out", "run-trace"],
+)
+def test_every_output_path_under_a_file_is_one_line(tmp_path: Path, args: list[str]) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    out = cli(*(a.format(blocker=blocker) for a in args))
+    assert "Traceback" not in out.stderr, out.stderr
+    assert out.returncode == 2, out.stderr
+    assert "cannot write there: Not a directory" in out.stderr.strip().splitlines()[-1], out.stderr
+    assert blocker.read_text() == "x"

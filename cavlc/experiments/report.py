@@ -60,6 +60,14 @@ class SweepSummary:
         return next(v for v in self.variants if v.variant == name)
 
 
+def write_text(path: Path, text: str) -> None:
+    """A report's file, written whole or not at all (temporary file, fsync, rename: a sweep killed while
+    it writes its report leaves the old file or none, never half of one)."""
+    from cavlc.outputs.tracefile import atomic_write_bytes
+
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
 def _json(obj: Any) -> Any:
     """JSON-ready: NaN -> null, tuples -> lists, dataclass dicts as they are."""
     if isinstance(obj, float):
@@ -146,9 +154,9 @@ def summarize_sweep(
     from cavlc.provenance import provenance, with_markdown_line  # what made them (docs/experiments.md)
 
     doc["provenance"] = provenance(sweep_hash(plan.base))
-    (out / "summary.json").write_text(_dumps(_json(doc)) + "\n")
-    (out / "cells.json").write_text(json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
-    (out / "report.md").write_text(with_markdown_line(sweep_report(summary), doc["provenance"]))
+    write_text(out / "summary.json", _dumps(_json(doc)) + "\n")
+    write_text(out / "cells.json", json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
+    write_text(out / "report.md", with_markdown_line(sweep_report(summary), doc["provenance"]))
     return summary
 
 

@@ -197,8 +197,15 @@ class ResultsDir:
         """Prepare the directory; return the indices already done (empty unless ``resume``).
 
         A directory holding another sweep's results is an error, and so is one
-        holding this sweep's results without ``resume``.
+        holding this sweep's results without ``resume``; a directory that cannot be made or written (a
+        file on the way, read-only) is an :class:`~cavlc.errors.OutputError`, one line.
         """
+        try:
+            return self._open(resume=resume)
+        except OSError as exc:
+            raise output_error(self.path, exc) from None
+
+    def _open(self, *, resume: bool) -> set[int]:
         meta = self.path / "sweep.json"
         earlier: list[Any] = []
         if meta.exists():

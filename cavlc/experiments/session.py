@@ -27,6 +27,7 @@ from cavlc.experiments.report import (
     reproduction_report,
     reproduction_summary,
     summarize_sweep,
+    write_text,
 )
 from cavlc.experiments.results import sweep_hash
 from cavlc.provenance import provenance, with_markdown_line
@@ -179,10 +180,11 @@ def sensitivity(
     doc = study.document(rows, preset=preset_name, chosen=dict(chosen), quick=quick_run)
     doc["wall_time_s"] = round(time.perf_counter() - t0, 3)
     doc["provenance"] = _provenance_of(base)
-    (out / "sensitivity.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_text(out / "sensitivity.json", json.dumps(doc, indent=2) + "\n")
     title = f"cavlc reproduce --sensitivity{' --quick' if quick_run else ''} (baseline: {preset_name or 'shipped'})"
     figures = study.figure(out, rows, title=title, caption=study.samples_caption(base_doc))
-    (out / "sensitivity.md").write_text(
+    write_text(
+        out / "sensitivity.md",
         with_markdown_line(
             f"# Sensitivity of the headline numbers to the readings\n\n{title}; one reading at a time away from "
             "the baseline, the others as in it. Shares of samples; in brackets the change from the baseline.\n\n"
@@ -190,7 +192,7 @@ def sensitivity(
             + "\n"
             + "".join(f"![{p.stem}]({p.name})\n" for p in figures if p.suffix == ".png"),
             doc["provenance"],
-        )
+        ),
     )
     run.echo(f"sensitivity: {len(rows) - 1} choice(s) in {doc['wall_time_s']:.1f} s: {out / 'sensitivity.md'}")
     return doc
@@ -225,12 +227,12 @@ def reproduce(
     doc["wall_time_s"] = round(wall, 3)
     doc["provenance"] = _provenance_of(dict(summaries))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_text(out / "summary.json", json.dumps(doc, indent=2) + "\n")
     from cavlc.experiments.figures import reproduction_figure
 
     figures = reproduction_figure(out, doc, marks=fit_marks(doc))
     report = reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall, figures=figures)
-    (out / "report.md").write_text(with_markdown_line(report, doc["provenance"]))
+    write_text(out / "report.md", with_markdown_line(report, doc["provenance"]))
     echo = run.echo
     echo(f"reproduction ({'quick' if quick_run else 'full'}) in {wall:.1f} s: {out / 'report.md'}")
     for key in ("feasibility", "bilane_share_over_10s", "location_share_within_10s"):

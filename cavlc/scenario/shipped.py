@@ -13,7 +13,7 @@ import re
 from importlib import resources
 from pathlib import Path
 
-from cavlc.errors import CavlcError
+from cavlc.errors import CavlcError, output_error
 
 #: The modeline of a shipped scenario, relative to the scenario file.
 MODELINE = re.compile(r"^# yaml-language-server: \$schema=\S+$", re.MULTILINE)
@@ -57,11 +57,21 @@ def copy_to(directory: Path, schema_text: str) -> list[Path]:
     clash = [str(t) for t in targets if t.exists()]
     if clash:
         raise CavlcError(f"{directory}: error: expected no files of these names, found {', '.join(clash)}")
-    directory.mkdir(parents=True, exist_ok=True)
-    (directory / "scenario.schema.json").write_text(schema_text, encoding="utf-8")
     out = []
-    for src, dst in zip(sources, targets, strict=False):
-        text = MODELINE.sub("# yaml-language-server: $schema=scenario.schema.json", src.read_text(encoding="utf-8"), 1)
-        dst.write_text(text, encoding="utf-8")
-        out.append(dst)
+    where: Path = directory
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        where = directory / "scenario.schema.json"
+        where.write_text(schema_text, encoding="utf-8")
+        for src, dst in zip(sources, targets, strict=False):
+            text = MODELINE.sub(
+                "# yaml-language-server: $schema=scenario.schema.json", src.read_text(encoding="utf-8"), 1
+            )
+            where = dst
+            dst.write_text(text, encoding="utf-8")
+            out.append(dst)
+    except OSError as exc:  # a file on the way, a read-only or full disk: one line, not a traceback
+        for done in out:
+            done.unlink(missing_ok=True)
+        raise output_error(where, exc) from None
     return out
