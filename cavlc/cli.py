@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from typer.core import TyperCommand
 
-from cavlc.errors import CavlcError, Diagnostic, ScenarioError
+from cavlc.errors import CavlcError, Diagnostic, ScenarioError, Terminated
 
 if TYPE_CHECKING:
     from cavlc.core.config import Scenario
@@ -607,7 +607,7 @@ def _sweep_errors(out: Path | None = None, where: Path | None = None) -> Iterato
             except SweepError as exc:
                 typer.echo(f"{where}: error: {exc}" if where else f"error: {exc}", err=True)
                 raise typer.Exit(exc.exit_code) from None
-    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated: 143)
+    except (KeyboardInterrupt, Terminated) as exc:  # Ctrl-C (130), or SIGTERM (143)
         if out is None:
             raise
         typer.echo(f"interrupted: the finished parts are kept in {out}; run again with --resume", err=True)
@@ -786,6 +786,6 @@ def main() -> None:
     except CavlcError as exc:
         typer.echo(str(exc), err=True)
         raise SystemExit(exc.exit_code) from None
-    except KeyboardInterrupt as exc:
+    except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
-        raise SystemExit(getattr(exc, "exit_code", EXIT_INTERRUPTED)) from None
+        raise SystemExit(EXIT_INTERRUPTED) from None

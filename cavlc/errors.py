@@ -90,11 +90,16 @@ class ScenarioWarning(UserWarning):
     prints it on stderr, a script sees it through :mod:`warnings`."""
 
 
-class Terminated(KeyboardInterrupt):
+class Terminated(SystemExit):
     """SIGTERM, raised in the main thread where cavlc asked for it (:func:`terminate_as_interrupt`), so that
-    it unwinds as Ctrl-C does: finished work kept, temporary files removed, workers stopped; exit 143."""
+    it unwinds as Ctrl-C does (every ``finally`` runs: finished work kept, temporary files removed,
+    workers stopped) and the process exits 143. A :class:`SystemExit`, so that the command line's
+    framework passes it through with its code (it turns a KeyboardInterrupt into 130 whatever it was)."""
 
     exit_code = 143
+
+    def __init__(self) -> None:
+        super().__init__(self.exit_code)
 
 
 def terminate_as_interrupt() -> None:

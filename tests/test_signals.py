@@ -149,3 +149,45 @@ def test_a_dask_cluster_that_dies_mid_sweep_is_one_line_and_the_parts_resume(tmp
     )  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr
     assert pq.read_table(out / "results.parquet").num_rows == 256
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay_s", [0.7, 1.9, 3.1], ids=["early", "middle", "late"])
+def test_a_signal_at_any_moment_then_resume_is_bit_identical(
+    tmp_path: Path, uninterrupted: Path, delay_s: float
+) -> None:
+    """SIGTERM at several moments of the run (before, during and after parts are written)."""
+    out = tmp_path / "sweep"
+    proc = start(out)
+    time.sleep(delay_s)
+    os.kill(proc.pid, signal.SIGTERM)
+    proc.communicate(timeout=60)
+    assert proc.returncode in (0, 143)  # 0: it had finished
+    assert gone_within(proc.pid, 5) == []
+    resumed = subprocess.run(
+        [sys.executable, "-m", "cavlc", *SWEEP, "--out", str(out), "--resume"],
+        cwd=ROOT, capture_output=True, timeout=300,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    assert pq.read_table(out / "results.parquet").equals(pq.read_table(uninterrupted))
+
+
+@pytest.mark.parametrize(("signum", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["TERM", "INT"])
+def test_a_signal_during_a_recorded_run_leaves_nothing(tmp_path: Path, signum: int, code: int) -> None:
+    """A run of 50 lane changes (about 2.5 s after the imports): the signal lands while it runs."""
+    changes = "".join(f"  - target_lane: {(i + 1) % 2}\n" for i in range(50))
+    scenario = tmp_path / "long.yaml"
+    scenario.write_text(f"name: long\nroad: {{lanes: 2}}\ntiming: {{max_time: 400 s}}\nlane_changes:\n{changes}")
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cavlc", "run", str(scenario), "--out", str(out / "r.rrd"),
+         "--trace", str(out / "t.csv")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(2.0)
+    os.kill(proc.pid, signum)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    assert list(out.iterdir()) == []  # no recording, no trace, no temporary file
