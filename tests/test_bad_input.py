@@ -249,3 +249,11 @@ def test_every_output_path_under_a_file_is_one_line(tmp_path: Path, args: list[s
     assert out.returncode == 2, out.stderr
     assert "cannot write there: Not a directory" in out.stderr.strip().splitlines()[-1], out.stderr
     assert blocker.read_text() == "x"
+
+
+def test_calibrate_checks_its_json_path_before_calibrating(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    out = cli("calibrate", "--quick", "--json", str(blocker / "cal.json"))
+    one_clean_error(out, f"{blocker / 'cal.json'}: error: cannot write there: Not a directory: {blocker}")
+    assert out.stdout == ""  # nothing ran
