@@ -257,17 +257,6 @@ def _summary(path: str) -> str:
     return _summary_text(path, _summary_fields(_load(Path(path))))
 
 
-def _unwritable(path: Path) -> str:
-    """Why a file could not be written at ``path`` ('' if nothing is in the way that can be seen now): the
-    path is a directory, or a file stands where a directory of the path would be."""
-    if path.is_dir():
-        return "Is a directory"
-    for parent in path.parents:
-        if parent.exists():
-            return "" if parent.is_dir() else f"Not a directory: {parent}"
-    return ""
-
-
 def _json_text(doc: Any) -> str:
     """``doc`` as JSON that every reader takes: a number that is not finite (an infinite time to
     collision, a NaN) is null, as JSON has neither (``json.dumps`` would write ``Infinity``)."""
@@ -716,7 +705,9 @@ def calibrate(
         typer.echo(f"error: expected --samples >= 1, found {samples}", err=True)
         raise typer.Exit(EXIT_BAD_INPUT)
     if as_json is not None:  # a path that cannot be written is bad input now, not after the calibration
-        blocked = _unwritable(as_json)
+        from cavlc.outputs.tracefile import in_the_way
+
+        blocked = in_the_way(as_json)
         if blocked:
             typer.echo(f"{as_json}: error: cannot write there: {blocked}", err=True)
             raise typer.Exit(EXIT_BAD_INPUT)

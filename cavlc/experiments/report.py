@@ -40,6 +40,7 @@ from cavlc.experiments.stats import (
     thresholds_of,
     variant_summaries,
 )
+from cavlc.outputs.tracefile import atomic_write_text
 from cavlc.scenario.units import MPS_PER_MPH
 
 
@@ -58,14 +59,6 @@ class SweepSummary:
 
     def variant(self, name: str) -> VariantSummary:
         return next(v for v in self.variants if v.variant == name)
-
-
-def write_text(path: Path, text: str) -> None:
-    """A report's file, written whole or not at all (temporary file, fsync, rename: a sweep killed while
-    it writes its report leaves the old file or none, never half of one)."""
-    from cavlc.outputs.tracefile import atomic_write_bytes
-
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _json(obj: Any) -> Any:
@@ -154,9 +147,9 @@ def summarize_sweep(
     from cavlc.provenance import provenance, with_markdown_line  # what made them (docs/experiments.md)
 
     doc["provenance"] = provenance(sweep_hash(plan.base))
-    write_text(out / "summary.json", _dumps(_json(doc)) + "\n")
-    write_text(out / "cells.json", json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
-    write_text(out / "report.md", with_markdown_line(sweep_report(summary), doc["provenance"]))
+    atomic_write_text(out / "summary.json", _dumps(_json(doc)) + "\n")
+    atomic_write_text(out / "cells.json", json.dumps(_json([c.as_dict() for c in cells]), indent=1) + "\n")
+    atomic_write_text(out / "report.md", with_markdown_line(sweep_report(summary), doc["provenance"]))
     return summary
 
 

@@ -81,7 +81,7 @@ from cavlc.errors import output_error
 from cavlc.experiments.plan import SweepError, SweepPlan
 from cavlc.experiments.worker import Row
 from cavlc.outputs.summary import scenario_hash
-from cavlc.outputs.tracefile import durable_replace
+from cavlc.outputs.tracefile import atomic_write_text, durable_replace
 from cavlc.provenance import provenance
 
 FORMAT_VERSION = 1
@@ -247,7 +247,7 @@ class ResultsDir:
         record = {**self.identity, "provenance": self.provenance}
         if earlier:
             record["earlier_provenance"] = earlier
-        _atomic_write_text(meta, json.dumps(record, indent=2) + "\n")
+        atomic_write_text(meta, json.dumps(record, indent=2) + "\n")
         files = self._trusted_parts() if resume else self._part_files()
         self._next_part = 1 + max((int(_PART.match(f.name)[1]) for f in self._part_files()), default=-1)  # type: ignore[index]
         if not resume:
@@ -395,12 +395,6 @@ def read_results(path: Path) -> tuple[pa.Table, list[str]]:
     meta = table.schema.metadata or {}
     axes = json.loads(meta.get(b"cavlc.axes", b"[]"))
     return table, [str(a) for a in axes]
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    from cavlc.outputs.tracefile import atomic_write_bytes
-
-    atomic_write_bytes(path, text.encode())
 
 
 def part_seal(table: pa.Table, sweep_hash_: str) -> dict[str, Any]:

@@ -27,9 +27,9 @@ from cavlc.experiments.report import (
     reproduction_report,
     reproduction_summary,
     summarize_sweep,
-    write_text,
 )
 from cavlc.experiments.results import sweep_hash
+from cavlc.outputs.tracefile import atomic_write_text
 from cavlc.provenance import provenance, with_markdown_line
 
 Echo = Callable[[str], None]
@@ -97,7 +97,6 @@ def write_sweep_file(out: Path, plan: SweepPlan) -> Path:
     """Write ``out/sweep.yaml``: the sweep exactly as it ran (readings, presets, ``--set`` and ``--quick``
     applied; SI units), which loads back to the same sweep (the same hash as ``sweep.json``'s), so that a
     sample ID of ``results.parquet`` names the same sample in it."""
-    from cavlc.outputs.tracefile import atomic_write_bytes
     from cavlc.scenario import to_document
     from cavlc.scenario.yamlsource import dump_yaml
 
@@ -108,7 +107,7 @@ def write_sweep_file(out: Path, plan: SweepPlan) -> Path:
         f"# Replay one sample of results.parquet: cavlc run {SWEEP_FILE} --sample ID\n"
     )
     path = out / SWEEP_FILE
-    atomic_write_bytes(path, (head + dump_yaml(to_document(plan.base, speed_units=True))).encode())
+    atomic_write_text(path, head + dump_yaml(to_document(plan.base, speed_units=True)))
     return path
 
 
@@ -180,10 +179,10 @@ def sensitivity(
     doc = study.document(rows, preset=preset_name, chosen=dict(chosen), quick=quick_run)
     doc["wall_time_s"] = round(time.perf_counter() - t0, 3)
     doc["provenance"] = _provenance_of(base)
-    write_text(out / "sensitivity.json", json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(out / "sensitivity.json", json.dumps(doc, indent=2) + "\n")
     title = f"cavlc reproduce --sensitivity{' --quick' if quick_run else ''} (baseline: {preset_name or 'shipped'})"
     figures = study.figure(out, rows, title=title, caption=study.samples_caption(base_doc))
-    write_text(
+    atomic_write_text(
         out / "sensitivity.md",
         with_markdown_line(
             f"# Sensitivity of the headline numbers to the readings\n\n{title}; one reading at a time away from "
@@ -227,12 +226,12 @@ def reproduce(
     doc["wall_time_s"] = round(wall, 3)
     doc["provenance"] = _provenance_of(dict(summaries))
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "summary.json", json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(doc, indent=2) + "\n")
     from cavlc.experiments.figures import reproduction_figure
 
     figures = reproduction_figure(out, doc, marks=fit_marks(doc))
     report = reproduction_report(doc, summaries, quick_run=quick_run, wall_time_s=wall, figures=figures)
-    write_text(out / "report.md", with_markdown_line(report, doc["provenance"]))
+    atomic_write_text(out / "report.md", with_markdown_line(report, doc["provenance"]))
     echo = run.echo
     echo(f"reproduction ({'quick' if quick_run else 'full'}) in {wall:.1f} s: {out / 'report.md'}")
     for key in ("feasibility", "bilane_share_over_10s", "location_share_within_10s"):

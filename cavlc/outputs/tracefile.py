@@ -13,6 +13,7 @@ fails or is killed never leaves a half-written file under the target name.
 from __future__ import annotations
 
 import csv
+import glob
 import io
 import json
 import math
@@ -78,16 +79,10 @@ def _fsync_dir(directory: Path) -> None:
 def temporary_beside(target: Path) -> tuple[int, Path]:
     """A new temporary file beside ``target`` (``.NAME.XXXX.part``), first removing those a killed run left
     there; raises :class:`~cavlc.errors.OutputError` when the directory cannot take it."""
-    for stale in target.parent.glob(f".{glob_escape(target.name)}.*.part"):
+    for stale in target.parent.glob(f".{glob.escape(target.name)}.*.part"):
         stale.unlink(missing_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     return fd, Path(tmp)
-
-
-def glob_escape(name: str) -> str:
-    import glob
-
-    return glob.escape(name)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -110,8 +105,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     except OSError as exc:
         if tmp is not None:
             tmp.unlink(missing_ok=True)
-        if isinstance(exc, FileExistsError) and not target.parent.is_dir():
-            exc = NotADirectoryError(20, f"Not a directory: {_file_on_the_way(target)}")
+        blocked = in_the_way(target) if isinstance(exc, FileExistsError) else ""
+        if blocked:  # mkdir met a file where a directory of the path would be
+            exc = NotADirectoryError(20, blocked)
         raise output_error(path, exc) from None
     except BaseException:
         if tmp is not None:
@@ -119,12 +115,20 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         raise
 
 
-def _file_on_the_way(target: Path) -> Path:
-    """The first ancestor of ``target`` that exists and is not a directory."""
-    for parent in reversed(target.parents):
-        if parent.exists() and not parent.is_dir():
-            return parent
-    return target.parent
+def in_the_way(target: Path) -> str:
+    """Why no file can be written at ``target``, as far as can be seen before writing ('' if nothing is in
+    the way): it is a directory, or a file stands where a directory of its path would be."""
+    if target.is_dir():
+        return "Is a directory"
+    for parent in target.parents:
+        if parent.exists():
+            return "" if parent.is_dir() else f"Not a directory: {parent}"
+    return ""
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def write_trace(path: str | Path, columns: Mapping[str, Sequence[Any]], metadata: Mapping[str, Any]) -> None:

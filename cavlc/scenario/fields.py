@@ -18,6 +18,7 @@ import dataclasses
 import re
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from fnmatch import fnmatchcase
 from functools import cache
@@ -165,6 +166,12 @@ def set_path(obj: Any, path: str, value: Any) -> tuple[Any, int]:
 
 
 def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
+    return _walk(obj, parts, lambda cls, f, _current: _checked(cls, f, value))
+
+
+def _walk(obj: Any, parts: list[str], visit: Callable[[Any, dataclasses.Field[Any], Any], Any]) -> tuple[Any, int]:
+    """A copy of ``obj`` with every field matching ``parts`` replaced by ``visit(cls, field, current)``, and
+    how many matched (the one matching of :func:`set_path` and :func:`get_path`)."""
     cls: Any = type(obj)
     changes: dict[str, Any] = {}
     total = 0
@@ -174,7 +181,7 @@ def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
         current = getattr(obj, f.name)
         rest = parts[1:]
         if not rest:
-            changes[f.name] = _checked(cls, f, value)
+            changes[f.name] = visit(cls, f, current)
             total += 1
             continue
         tp, _ = strip_optional(hints(cls)[f.name])
@@ -184,11 +191,11 @@ def _set(obj: Any, parts: list[str], value: Any) -> tuple[Any, int]:
             for index, item in enumerate(items):
                 label = str(getattr(item, key_field)) if key_field else str(index)
                 if fnmatchcase(label, rest[0]) and len(rest) > 1:
-                    items[index], n = _set(item, rest[1:], value)
+                    items[index], n = _walk(item, rest[1:], visit)
                     total += n
             changes[f.name] = tuple(items)
         elif dataclasses.is_dataclass(current):
-            changes[f.name], n = _set(current, rest, value)
+            changes[f.name], n = _walk(current, rest, visit)
             total += n
     return (dataclasses.replace(obj, **changes) if changes else obj), total
 
@@ -228,29 +235,13 @@ def _checked(cls: Any, f: dataclasses.Field[Any], value: Any) -> Any:
 
 
 def get_path(obj: Any, path: str) -> list[Any]:
-    """The value of every field (or item of a collection) matching ``path``, matched as :func:`set_path`
-    matches it; empty if it matches nothing."""
-    return _get(obj, split_path(path))
+    """The value of every field matching ``path``, matched as :func:`set_path` matches it (so a field
+    ``get_path`` finds is one ``set_path`` sets); empty if it matches nothing."""
+    found: list[Any] = []
 
+    def visit(_cls: Any, _f: dataclasses.Field[Any], current: Any) -> Any:
+        found.append(current)
+        return current
 
-def _get(obj: Any, parts: list[str]) -> list[Any]:
-    cls: Any = type(obj)
-    out: list[Any] = []
-    for key, f in public_fields(cls).items():
-        if not fnmatchcase(key, parts[0]):
-            continue
-        current = getattr(obj, f.name)
-        rest = parts[1:]
-        if not rest:
-            out.append(current)
-            continue
-        tp, _ = strip_optional(hints(cls)[f.name])
-        if get_origin(tp) is tuple and dataclasses.is_dataclass(get_args(tp)[0]):
-            key_field = KEYED.get((cls, f.name))
-            for index, item in enumerate(current):
-                label = str(getattr(item, key_field)) if key_field else str(index)
-                if fnmatchcase(label, rest[0]):
-                    out.extend(_get(item, rest[1:]) if len(rest) > 1 else [item])
-        elif dataclasses.is_dataclass(current):
-            out.extend(_get(current, rest))
-    return out
+    _walk(obj, split_path(path), visit)
+    return found
